@@ -33,7 +33,6 @@ fn main() -> anyhow::Result<()> {
             cfg.env = env.clone();
             cfg.seed = seed;
             cfg.eval_episodes = 0; // score once at the end, outside the step budget
-            cfg.threads = 1;
             let ev = InProcess::new(cfg.task()?, cfg.layout()?, &assets, 1)?;
             let mut t = Trainer::new(cfg.clone(), ev, None)?;
             let t0 = std::time::Instant::now();
@@ -48,7 +47,7 @@ fn main() -> anyhow::Result<()> {
             let tasks: Vec<EvalTask> = (0..10)
                 .map(|k| EvalTask { blob: blob.clone(), noise_seed: 0, sign: 1.0, lambda: 0.0, mode: Mode::Deterministic, env_seed: 1_000_000 + k, record: false })
                 .collect();
-            let r = ev.evaluate(&tasks)?.iter().map(|r| r.fitness).sum::<f64>() / 10.0;
+            let r = ev.evaluate(tasks)?.iter().map(|r| r.fitness).sum::<f64>() / 10.0;
             let row = last.unwrap();
             println!("aerl sac  seed {seed}: return {r:>8.1} after {} env steps, {} updates, {:.0} s", row.env_steps, row.sac_updates, t0.elapsed().as_secs_f64());
             ours.push(r);

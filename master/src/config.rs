@@ -123,8 +123,8 @@ pub struct Config {
     pub eval_episodes: usize,
     /// Generations between checkpoints (0 = only at the end and on SIGINT/SIGTERM).
     pub checkpoint_every: u64,
-    /// Rollout threads of the in-process evaluator (0 = one per core).
-    pub threads: usize,
+    /// Seconds a worker may take for one task before it goes to another worker.
+    pub task_timeout_s: f64,
     /// Learner device: "auto" (CUDA if present), "cpu" or "cuda".
     pub device: String,
 }
@@ -168,7 +168,7 @@ impl Config {
             sac_updates_per_phase: 1000,
             eval_episodes: 0,
             checkpoint_every: 10,
-            threads: 0,
+            task_timeout_s: 300.0,
             device: "auto".into(),
         };
         let esac = Config {
@@ -307,6 +307,7 @@ impl Config {
         if self.batch_size == 0 || self.replay_capacity < self.batch_size {
             bail!("batch_size = {} must be in [1, replay_capacity = {}]", self.batch_size, self.replay_capacity);
         }
+        positive("task_timeout_s", self.task_timeout_s)?;
         if !matches!(self.device.as_str(), "auto" | "cpu" | "cuda") {
             bail!("device = {:?}; expected \"auto\", \"cpu\" or \"cuda\"", self.device);
         }

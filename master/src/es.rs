@@ -2,7 +2,9 @@
 //! `g = 1 / (N * lambda) * sum_i u_i * s_i * eps_i` (noise regenerated from the seeds), and Adam
 //! ascent on the ES mean with learning rate `beta_ES`.
 
-use aerl_proto::noise::NoiseRng;
+use std::collections::HashMap;
+
+use aerl_proto::noise::fill_standard_normal;
 
 use crate::population::ranks;
 
@@ -24,19 +26,54 @@ pub struct Member {
     pub utility: f32,
 }
 
+/// `eps(seed)` of one generation's seeds, each generated once: the learner fills it while the
+/// workers run the rollouts, then the ES gradient and the elites read it.
+pub struct NoiseTable {
+    dim: usize,
+    eps: HashMap<u64, Vec<f32>>,
+}
+
+impl NoiseTable {
+    /// `eps(seed)` of length `dim` for every seed (mirrored pairs share theirs).
+    pub fn new(seeds: impl IntoIterator<Item = u64>, dim: usize) -> Self {
+        let mut eps = HashMap::new();
+        for s in seeds {
+            eps.entry(s).or_insert_with(|| {
+                let mut v = vec![0f32; dim];
+                fill_standard_normal(s, &mut v);
+                v
+            });
+        }
+        NoiseTable { dim, eps }
+    }
+
+    /// `eps(seed)`; the seed must be one the table was made for.
+    pub fn get(&self, seed: u64) -> &[f32] {
+        self.eps.get(&seed).unwrap_or_else(|| panic!("noise seed {seed} is not in this generation's table"))
+    }
+
+    /// `out = base + scale * eps(seed)`, bit for bit what [`aerl_proto::noise::perturb`] gives.
+    pub fn perturb(&self, base: &[f32], seed: u64, scale: f32, out: &mut [f32]) {
+        let eps = self.get(seed);
+        assert!(base.len() == self.dim && out.len() == self.dim, "NoiseTable::perturb: lengths differ from the table's");
+        for ((o, &b), &e) in out.iter_mut().zip(base).zip(eps) {
+            *o = b + scale * e;
+        }
+    }
+}
+
 /// The ES gradient `g = 1 / (N * lambda) * sum_i u_i s_i eps_i` over `members` (N of them),
-/// with `eps_i = eps(seed_i)` of length `dim`. Sums in f64 in member order, so the result is the
+/// with `eps_i = eps(seed_i)` from `noise`. Sums in f64 in member order, so the result is the
 /// same on every machine.
-pub fn gradient(members: &[Member], lambda: f64, dim: usize) -> Vec<f32> {
-    let mut acc = vec![0f64; dim];
+pub fn gradient(members: &[Member], lambda: f64, noise: &NoiseTable) -> Vec<f32> {
+    let mut acc = vec![0f64; noise.dim];
     for m in members {
         let w = (m.utility * m.sign) as f64;
         if w == 0.0 {
             continue;
         }
-        let mut rng = NoiseRng::new(m.seed);
-        for a in acc.iter_mut() {
-            *a += w * (rng.standard_normal() as f32) as f64;
+        for (a, &e) in acc.iter_mut().zip(noise.get(m.seed)) {
+            *a += w * e as f64;
         }
     }
     let scale = 1.0 / (members.len() as f64 * lambda);
@@ -106,7 +143,7 @@ mod tests {
         let (mut e3, mut e8) = ([0f32; 16], [0f32; 16]);
         fill_standard_normal(3, &mut e3);
         fill_standard_normal(8, &mut e8);
-        let g = gradient(&members, 0.02, 16);
+        let g = gradient(&members, 0.02, &NoiseTable::new([3, 8], 16));
         for i in 0..16 {
             // (0.5 * 1 * e3 + (-0.5) * (-1) * e3 + 0.25 * e8) / (3 * 0.02)
             let want = (e3[i] as f64 + 0.25 * e8[i] as f64) / 0.06;
@@ -144,7 +181,7 @@ mod tests {
             let u = centered_ranks(&fit);
             let members: Vec<Member> =
                 draws.iter().zip(&u).map(|(&(seed, sign), &utility)| Member { seed, sign, utility }).collect();
-            let g = gradient(&members, lambda as f64, dim);
+            let g = gradient(&members, lambda as f64, &NoiseTable::new(draws.iter().map(|d| d.0), dim));
             if generation == 0 {
                 let true_dir: Vec<f32> = target.iter().zip(&theta).map(|(t, th)| t - th).collect();
                 let cos = g.iter().zip(&true_dir).map(|(a, b)| a * b).sum::<f32>()
@@ -156,6 +193,18 @@ mod tests {
         let end = f(&theta);
         assert!(end > 0.01 * start, "ES did not converge: {start} -> {end}");
         assert_eq!(adam.steps(), 300);
+    }
+
+    #[test]
+    fn noise_table_rebuilds_individuals_as_the_workers_do() {
+        let base: Vec<f32> = (0..300).map(|i| (i as f32 * 0.1).cos()).collect();
+        let table = NoiseTable::new([11, 12, 11], 300);
+        let (mut a, mut b) = (vec![0f32; 300], vec![0f32; 300]);
+        for (seed, scale) in [(11, 0.05f32), (12, -0.05), (11, -0.013)] {
+            table.perturb(&base, seed, scale, &mut a);
+            perturb(&base, seed, scale, &mut b);
+            assert_eq!(a, b, "seed {seed} scale {scale}");
+        }
     }
 
     #[test]

@@ -5,13 +5,16 @@
 //! - [`sac`]: SAC v2 on tch with the policy direction (Eq. 7-12); [`replay`]: its buffer;
 //! - [`es`]: centered ranks, the ES gradient and Adam; [`population`]: composition, mirrored
 //!   pairs, ranking, crossover; [`adaptive`]: Eq. 6 and `RL_Flag`; [`schedule`]: Eq. 13;
+//! - [`cluster`]: the Zenoh evaluator (workers anywhere); [`local_workers`]: the embedded default;
 //! - [`checkpoint`]: atomic checkpoints for exact resume; [`policy_file`]: policies as safetensors.
 
 pub mod adaptive;
 pub mod checkpoint;
+pub mod cluster;
 pub mod config;
 pub mod es;
 pub mod evaluator;
+pub mod local_workers;
 pub mod policy_file;
 pub mod population;
 pub mod replay;

@@ -4,7 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use aerl_master::config::{Config, PRESETS};
+use aerl_master::cluster::Cluster;
 use aerl_master::evaluator::InProcess;
+use aerl_master::local_workers::{self, LocalWorkers};
+use aerl_worker::session::{self, Role};
 use aerl_master::trainer::{Row, Trainer};
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -15,6 +18,9 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Log as JSON lines instead of human-readable text.
+    #[arg(long, global = true)]
+    log_json: bool,
 }
 
 #[derive(Subcommand)]
@@ -34,12 +40,29 @@ struct ResumeArgs {
     /// The checkpoint to continue from (default: the newest in the run directory).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// Rollout threads (default: the run's setting).
-    #[arg(long)]
-    threads: Option<usize>,
+    #[command(flatten)]
+    workers: WorkerArgs,
     /// Directory of the MJCF assets (default: $AERL_ASSETS).
     #[arg(long)]
     assets: Option<PathBuf>,
+}
+
+/// Where rollouts run: local worker processes, remote workers, or both.
+#[derive(clap::Args)]
+struct WorkerArgs {
+    /// aerl-worker processes to start on this machine, connected over loopback (default: one per
+    /// core but one; 0 when --listen or --zenoh-config is given).
+    #[arg(long, value_name = "N")]
+    local_workers: Option<usize>,
+    /// Let remote workers in: the learner's router also listens here, e.g. tcp/0.0.0.0:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// Zenoh config of the learner's session (clusters: TLS and access control, see deploy/).
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
+    /// Benchmarks only: local workers sleep this many microseconds per environment step.
+    #[arg(long, default_value_t = 0, value_name = "US", hide = true)]
+    worker_step_sleep_us: u64,
 }
 
 #[derive(clap::Args)]
@@ -80,9 +103,8 @@ struct TrainArgs {
     /// Override one setting, e.g. --set n_all=20 --set direction=l1 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
-    /// Rollout threads (default: one per core).
-    #[arg(long)]
-    threads: Option<usize>,
+    #[command(flatten)]
+    workers: WorkerArgs,
     /// Run directory (default: runs/PRESET-ENV-sSEED-UNIXTIME).
     #[arg(long)]
     run_dir: Option<PathBuf>,
@@ -110,9 +132,6 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
     }
     if let Some(g) = args.generations {
         cfg.generations = g;
-    }
-    if let Some(t) = args.threads {
-        cfg.threads = t;
     }
     for o in &args.overrides {
         cfg.set(o)?;
@@ -151,7 +170,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         })
         .collect();
     use aerl_master::evaluator::Evaluator;
-    let out = ev.evaluate(&tasks)?;
+    let out = ev.evaluate(tasks)?;
     for (k, r) in out.iter().enumerate() {
         println!("episode {k:>3}  return {:>10.2}  steps {:>4}{}", r.fitness, r.steps, if r.terminated { "  terminated" } else { "" });
     }
@@ -191,21 +210,19 @@ fn finish(done: bool, run_dir: &std::path::Path) {
 }
 
 fn resume(args: ResumeArgs) -> anyhow::Result<()> {
-    let (mut cfg, _) = aerl_master::trainer::run_config(&args.run_dir)?;
-    if let Some(t) = args.threads {
-        cfg.threads = t;
-    }
+    let (cfg, _) = aerl_master::trainer::run_config(&args.run_dir)?;
     let available = aerl_master::checkpoint::list(&args.run_dir);
     let chosen = match &args.checkpoint {
         Some(c) => c.clone(),
         None => available.first().cloned().with_context(|| format!("{} holds no checkpoint to resume from", args.run_dir.display()))?,
     };
-    let evaluator = InProcess::new(cfg.task()?, cfg.layout()?, &assets_dir(&args.assets)?, cfg.threads)?;
-    let mut trainer = match Trainer::resume(evaluator, &args.run_dir, &chosen) {
-        Ok(t) => t,
+    // The checkpoint is checked before anything starts (or writes into the run directory).
+    let (_, hash) = aerl_master::trainer::run_config(&args.run_dir)?;
+    let state = match aerl_master::checkpoint::read::<aerl_master::trainer::TrainerState>(&chosen, hash) {
+        Ok(s) => s,
         Err(e) => {
+            let e = anyhow::Error::from(e);
             // Offer the newest other checkpoint that reads back intact.
-            let (_, hash) = aerl_master::trainer::run_config(&args.run_dir)?;
             let good = available
                 .iter()
                 .filter(|p| **p != chosen)
@@ -221,11 +238,54 @@ fn resume(args: ResumeArgs) -> anyhow::Result<()> {
             });
         }
     };
-    aerl_master::trainer::stop_on_signals()?;
+    let (evaluator, _workers) = start_workers(&args.workers, &cfg, &assets_dir(&args.assets)?, &args.run_dir)?;
+    let mut trainer = Trainer::resume(evaluator, &args.run_dir, state, &chosen)?;
+    aerl_worker::signals::install()?;
     eprintln!("aerl resume: {} from generation {} -> {}", args.run_dir.display(), trainer.generation(), cfg.generations);
     let done = trainer.run(progress(cfg.generations))?;
     finish(done, &args.run_dir);
     Ok(())
+}
+
+/// The learner's Zenoh session and, unless told otherwise, local workers connected to it.
+/// (The workers are dropped, and stopped, before the session: declare them after the trainer.)
+fn start_workers(w: &WorkerArgs, cfg: &Config, assets: &std::path::Path, run_dir: &std::path::Path) -> anyhow::Result<(Cluster, Option<LocalWorkers>)> {
+    let remote = w.zenoh_config.is_some() || !w.listen.is_empty();
+    let local = w.local_workers.unwrap_or(if remote { 0 } else { local_workers::fitting() });
+    anyhow::ensure!(
+        local > 0 || remote,
+        "--local-workers 0 leaves no way for a worker to join: add --listen ENDPOINT or --zenoh-config FILE"
+    );
+    let mut listen = w.listen.clone();
+    if w.zenoh_config.is_none() {
+        // Loopback for the local workers, any free port.
+        listen.push("tcp/127.0.0.1:0".into());
+    }
+    let zenoh = session::config(w.zenoh_config.as_deref(), Role::Router, &[], &listen)?;
+    let timeout = std::time::Duration::from_secs_f64(cfg.task_timeout_s);
+    let cluster = Cluster::new(zenoh, cfg.task()?, cfg.layout()?, timeout)?;
+    let locators = cluster.locators();
+    if remote {
+        eprintln!("aerl: workers may connect to {}", locators.join(", "));
+    }
+    if local == 0 {
+        return Ok((cluster, None));
+    }
+    let endpoint = locators
+        .iter()
+        .find(|l| l.starts_with("tcp/127.") || l.starts_with("tcp/"))
+        .with_context(|| format!("local workers need a tcp/ endpoint on the learner; it listens on {locators:?}"))?
+        .clone();
+    // Torch's threads get the cores the workers leave.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    tch::set_num_threads(cores.saturating_sub(local).max(1) as i32);
+    let mut extra = Vec::new();
+    if w.worker_step_sleep_us > 0 {
+        extra.extend(["--step-sleep-us".to_string(), w.worker_step_sleep_us.to_string()]);
+    }
+    let workers = LocalWorkers::spawn(local, &endpoint, assets, &run_dir.join("workers"), &extra)?;
+    eprintln!("aerl: {local} local worker(s) on {endpoint} (logs in {})", run_dir.join("workers").display());
+    Ok((cluster, Some(workers)))
 }
 
 fn train(args: TrainArgs) -> anyhow::Result<()> {
@@ -242,18 +302,21 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
             run_dir.display()
         );
     }
-    let evaluator = InProcess::new(cfg.task()?, cfg.layout()?, &assets, cfg.threads)?;
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
+    let (evaluator, _workers) = start_workers(&args.workers, &cfg, &assets, &run_dir)?;
     let generations = cfg.generations;
     eprintln!("aerl train: {} on {} (seed {}), {generations} generations -> {}", cfg.preset, cfg.env, cfg.seed, run_dir.display());
     let mut trainer = Trainer::new(cfg, evaluator, Some(&run_dir))?;
-    aerl_master::trainer::stop_on_signals()?;
+    aerl_worker::signals::install()?;
     let done = trainer.run(progress(generations))?;
     finish(done, &run_dir);
     Ok(())
 }
 
 fn main() -> ExitCode {
-    let result = match Cli::parse().command {
+    let cli = Cli::parse();
+    aerl_worker::session::init_logs(cli.log_json);
+    let result = match cli.command {
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
         Command::Resume(args) => resume(args),

@@ -20,7 +20,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use aerl_proto::layout::PolicyLayout;
-use aerl_proto::noise::{NoiseRng, derive_seed, perturb};
+use aerl_proto::noise::{NoiseRng, derive_seed};
 use aerl_worker::{Mode, Rollout, Task};
 use anyhow::Context;
 use serde::Serialize;
@@ -28,8 +28,8 @@ use tch::Device;
 
 use crate::adaptive::Adaptive;
 use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
-use crate::es::{Adam, Member, centered_ranks, gradient};
-use crate::evaluator::{EvalTask, Evaluator};
+use crate::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
+use crate::evaluator::{Batch, EvalTask, Evaluator};
 use crate::population::{Composition, crossover, mirrored, ranks};
 use crate::replay::Replay;
 use crate::sac::{Direction, Sac, SacParams, UpdateStats};
@@ -44,6 +44,7 @@ mod stream {
     pub const REPLAY: u64 = 4;
     pub const NETWORKS: u64 = 5;
     pub const ES_INIT: u64 = 6;
+    pub const EXPLORE: u64 = 7;
 }
 
 /// What kind of individual a population slot holds.
@@ -54,6 +55,25 @@ pub enum Kind {
     Crossover,
     Es,
 }
+
+/// Fields of a [`Row`] that depend on where and when rollouts ran (clock, workers, wire), not
+/// on the algorithm: two runs of one config agree on every other field, bit for bit.
+pub const RUNTIME_FIELDS: [&str; 14] = [
+    "wall_time_s",
+    "learner_s",
+    "workers",
+    "bytes_out",
+    "bytes_in",
+    "reissued",
+    "duplicates",
+    "worker_busy_s",
+    "rejected_malformed",
+    "rejected_oversized",
+    "rejected_version",
+    "rejected_run",
+    "rejected_unknown_task",
+    "rejected_invalid",
+];
 
 /// One metrics row per generation (SPEC section 6).
 #[derive(Clone, Debug, Serialize)]
@@ -86,7 +106,15 @@ pub struct Row {
     /// Updates of this generation that carried the direction term (the first `direction_steps`).
     pub directed_updates: u64,
     pub wall_time_s: f64,
+    /// Seconds the workers waited on the learner this generation: from the population's last
+    /// result to the next generation's first tasks (ranking, ES update, elites, composition);
+    /// for `sac`, the updates.
+    pub learner_s: f64,
+    /// Rollout slots of the evaluator (worker slots, or in-process threads).
     pub workers: usize,
+    /// Wire counters of the evaluator, cumulative (all zero in-process).
+    #[serde(flatten)]
+    pub wire: crate::evaluator::WireCounters,
 }
 
 /// Everything a checkpoint holds: with the run's config, the run continues exactly from here.
@@ -106,34 +134,11 @@ pub struct TrainerState {
     pub noise_rng: NoiseRng,
     pub env_rng: NoiseRng,
     pub cx_rng: NoiseRng,
+    pub explore_rng: NoiseRng,
     pub best: Option<(f64, Vec<f32>)>,
     pub last_best: Vec<f32>,
     pub sac: Option<crate::sac::SacState>,
     pub replay: Option<crate::replay::ReplayState>,
-}
-
-/// Set by SIGINT/SIGTERM: the loop checkpoints after the current generation and stops.
-static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Makes SIGINT and SIGTERM ask the running loop to checkpoint and stop (a second signal of
-/// the same kind ends the process at once).
-pub fn stop_on_signals() -> anyhow::Result<()> {
-    extern "C" fn on_signal(_: i32) {
-        if STOP.swap(true, std::sync::atomic::Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-    }
-    for sig in [2, 15] {
-        // SAFETY: the handler only touches an atomic and may exit the process.
-        let r = unsafe { libc_signal(sig, on_signal as extern "C" fn(i32) as usize) };
-        anyhow::ensure!(r != usize::MAX, "cannot install the handler of signal {sig}");
-    }
-    Ok(())
-}
-
-unsafe extern "C" {
-    #[link_name = "signal"]
-    fn libc_signal(signum: i32, handler: usize) -> usize;
 }
 
 /// The learner's whole state and the loop.
@@ -157,6 +162,10 @@ pub struct Trainer<E: Evaluator> {
     noise_rng: NoiseRng,
     env_rng: NoiseRng,
     cx_rng: NoiseRng,
+    /// Seeds of the SAC exploration episodes.
+    explore_rng: NoiseRng,
+    /// The next generation, composed and partly submitted while SAC trained.
+    pending: Option<Composed>,
     /// The best individual seen so far and its fitness.
     best: Option<(f64, Vec<f32>)>,
     /// The best individual of the latest generation.
@@ -227,6 +236,8 @@ impl<E: Evaluator> Trainer<E> {
             noise_rng: NoiseRng::new(derive_seed(cfg.seed, stream::NOISE)),
             env_rng: NoiseRng::new(derive_seed(cfg.seed, stream::ENV)),
             cx_rng: NoiseRng::new(derive_seed(cfg.seed, stream::CROSSOVER)),
+            explore_rng: NoiseRng::new(derive_seed(cfg.seed, stream::EXPLORE)),
+            pending: None,
             best: None,
             started: Instant::now(),
             metrics,
@@ -235,11 +246,11 @@ impl<E: Evaluator> Trainer<E> {
         })
     }
 
-    /// Continues the run in `run_dir` from `checkpoint` (see [`crate::checkpoint`]): the config
-    /// is the run's `config.toml`, and `metrics.jsonl` is cut back to the checkpoint's generation.
-    pub fn resume(evaluator: E, run_dir: &Path, checkpoint: &Path) -> anyhow::Result<Self> {
-        let (cfg, hash) = run_config(run_dir)?;
-        let state: TrainerState = crate::checkpoint::read(checkpoint, hash)?;
+    /// Continues the run in `run_dir` from `state`, read from `checkpoint` (see
+    /// [`crate::checkpoint::read`], which checks it against the run's config): the config is the
+    /// run's `config.toml`, and `metrics.jsonl` is cut back to the checkpoint's generation.
+    pub fn resume(evaluator: E, run_dir: &Path, state: TrainerState, checkpoint: &Path) -> anyhow::Result<Self> {
+        let (cfg, _) = run_config(run_dir)?;
         let mut t = Trainer::new(cfg, evaluator, None)?;
         t.restore(state)?;
         // Keep the rows of the generations the checkpoint holds; later rows are recomputed.
@@ -264,8 +275,14 @@ impl<E: Evaluator> Trainer<E> {
         Ok(t)
     }
 
-    /// The whole state, as a checkpoint stores it.
+    /// The whole state, as a checkpoint stores it. A next generation composed ahead is not
+    /// stored: the random streams are stored as they were before it, so that resuming composes
+    /// it again, the same.
     pub fn state(&self) -> TrainerState {
+        let [noise_rng, env_rng, cx_rng] = match &self.pending {
+            Some(p) => p.streams_before.clone(),
+            None => [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()],
+        };
         TrainerState {
             generation: self.generation,
             env_steps: self.env_steps,
@@ -277,9 +294,10 @@ impl<E: Evaluator> Trainer<E> {
             n_rl: self.n_rl,
             rl_flag: self.rl_flag,
             lambda: self.lambda,
-            noise_rng: self.noise_rng.clone(),
-            env_rng: self.env_rng.clone(),
-            cx_rng: self.cx_rng.clone(),
+            noise_rng,
+            env_rng,
+            cx_rng,
+            explore_rng: self.explore_rng.clone(),
             best: self.best.clone(),
             last_best: self.last_best.clone(),
             sac: self.sac.as_ref().map(Sac::state),
@@ -307,6 +325,8 @@ impl<E: Evaluator> Trainer<E> {
         self.noise_rng = s.noise_rng;
         self.env_rng = s.env_rng;
         self.cx_rng = s.cx_rng;
+        self.explore_rng = s.explore_rng;
+        self.pending = None;
         self.best = s.best;
         self.last_best = s.last_best;
         Ok(())
@@ -352,7 +372,7 @@ impl<E: Evaluator> Trainer<E> {
             let row = self.step()?;
             on_row(&row);
             let every = self.cfg.checkpoint_every;
-            if STOP.load(std::sync::atomic::Ordering::SeqCst) {
+            if aerl_worker::signals::stop_requested() {
                 self.checkpoint()?;
                 self.write_policies()?;
                 return Ok(false);
@@ -381,13 +401,9 @@ impl<E: Evaluator> Trainer<E> {
         Ok(row)
     }
 
-    fn next_env_seed(&mut self) -> u64 {
-        self.env_rng.next_u64()
-    }
-
-    /// Runs `tasks`, counts their steps and feeds the replay with those whose transitions it keeps.
-    fn evaluate(&mut self, tasks: &[EvalTask], exploration: bool) -> anyhow::Result<Vec<Rollout>> {
-        let out = self.evaluator.evaluate(tasks)?;
+    /// Collects `batch`, counts its steps and feeds the replay with the transitions it keeps.
+    fn collect(&mut self, batch: Batch, exploration: bool) -> anyhow::Result<Vec<Rollout>> {
+        let out = self.evaluator.collect(batch)?;
         for r in &out {
             self.env_steps += r.steps as u64;
             let keep = exploration || self.cfg.replay_source == ReplaySource::All;
@@ -398,17 +414,20 @@ impl<E: Evaluator> Trainer<E> {
         Ok(out)
     }
 
-    fn population_generation(&mut self) -> anyhow::Result<Row> {
+    /// Composes the population of the coming generation (`N_RL` as decided, the elites and ES
+    /// mean as updated) and submits its ES and crossover individuals at once: they do not depend
+    /// on the SAC phase. The RL individuals get the actor's parameters when the generation starts.
+    fn compose(&mut self) -> anyhow::Result<Composed> {
+        let streams_before = [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()];
         let cfg = &self.cfg;
         let comp = Composition::new(cfg.n_all, self.n_rl, cfg.crossover_fraction)?;
         let lambda = self.lambda as f32;
         let record = self.sac.is_some() && cfg.replay_source == ReplaySource::All;
         let n = self.layout.individual_len();
-        // Bases: the SAC actor's individual, crossover children, the ES mean.
+        // Bases: the SAC actor's individual (filled in later), crossover children, the ES mean.
         let mean: Arc<[f32]> = Arc::from(self.mean.as_slice());
-        let actor: Arc<[f32]> = Arc::from(self.sac.as_ref().map_or_else(|| self.mean.clone(), |s| s.actor_blob()[..n].to_vec()));
-        let mut bases: Vec<(Kind, Arc<[f32]>)> = Vec::with_capacity(comp.total());
-        bases.extend((0..comp.rl).map(|_| (Kind::Rl, actor.clone())));
+        let mut bases: Vec<Arc<[f32]>> = Vec::with_capacity(comp.total());
+        bases.extend((0..comp.rl).map(|_| mean.clone()));
         for k in 0..comp.crossover {
             // Generation 0 has no elites yet: its crossover individuals start from the mean.
             let child = match self.elites.get(k) {
@@ -419,9 +438,9 @@ impl<E: Evaluator> Trainer<E> {
                 }
                 None => mean.clone(),
             };
-            bases.push((Kind::Crossover, child));
+            bases.push(child);
         }
-        bases.extend((0..comp.es).map(|_| (Kind::Es, mean.clone())));
+        bases.extend((0..comp.es).map(|_| mean.clone()));
         // Noise: mirrored pairs within each kind.
         let mut draws = Vec::with_capacity(bases.len());
         for count in [comp.rl, comp.crossover, comp.es] {
@@ -429,10 +448,10 @@ impl<E: Evaluator> Trainer<E> {
             draws.extend(mirrored(count, || rng.next_u64()));
         }
         let tasks: Vec<EvalTask> = bases
-            .iter()
+            .into_iter()
             .zip(&draws)
-            .map(|((_, blob), &(noise_seed, sign))| EvalTask {
-                blob: blob.clone(),
+            .map(|(blob, &(noise_seed, sign))| EvalTask {
+                blob,
                 noise_seed,
                 sign,
                 lambda,
@@ -441,13 +460,35 @@ impl<E: Evaluator> Trainer<E> {
                 record,
             })
             .collect();
-        let rollouts = self.evaluate(&tasks, false)?;
+        let rest = self.evaluator.submit(tasks[comp.rl..].to_vec())?;
+        Ok(Composed { comp, tasks, rest, streams_before })
+    }
+
+    fn population_generation(&mut self) -> anyhow::Result<Row> {
+        let Composed { comp, mut tasks, rest, .. } = match self.pending.take() {
+            Some(p) => p,
+            None => self.compose()?,
+        };
+        let n = self.layout.individual_len();
+        let lambda = self.lambda as f32;
+        // The RL individuals: the SAC actor as the previous phase left it.
+        if let Some(sac) = &self.sac {
+            let actor: Arc<[f32]> = Arc::from(&sac.actor_blob()[..n]);
+            tasks[..comp.rl].iter_mut().for_each(|t| t.blob = actor.clone());
+        }
+        let rl = self.evaluator.submit(tasks[..comp.rl].to_vec())?;
+        // eps of every individual, made while the workers run them: the ES gradient and the
+        // elites need them once the results are in.
+        let noise = NoiseTable::new(tasks.iter().map(|t| t.noise_seed), n);
+        let mut rollouts = self.collect(rl, false)?;
+        rollouts.extend(self.collect(rest, false)?);
+        let results_in = Instant::now();
         let fitness: Vec<f64> = rollouts.iter().map(|r| r.fitness).collect();
         let rank = ranks(&fitness);
         // Exact parameters of an individual: its base plus its mutation.
         let exact = |i: usize| {
             let mut theta = vec![0f32; n];
-            perturb(&tasks[i].blob, tasks[i].noise_seed, tasks[i].sign * lambda, &mut theta);
+            noise.perturb(&tasks[i].blob, tasks[i].noise_seed, tasks[i].sign * lambda, &mut theta);
             theta
         };
         let mut order: Vec<usize> = (0..fitness.len()).collect();
@@ -478,8 +519,6 @@ impl<E: Evaluator> Trainer<E> {
         } else {
             (self.n_rl, true)
         };
-        let stats = if sac_phase { self.sac_phase()? } else { PhaseStats::default() };
-
         // ES update over all evaluated individuals (or the ES ones only).
         let members: Vec<usize> = match self.cfg.es_gradient {
             EsGradientOver::All => (0..tasks.len()).collect(),
@@ -492,7 +531,7 @@ impl<E: Evaluator> Trainer<E> {
             .map(|(&i, &utility)| Member { seed: tasks[i].noise_seed, sign: tasks[i].sign, utility })
             .collect();
         if !members.is_empty() {
-            let g = gradient(&members, self.lambda, n);
+            let g = gradient(&members, self.lambda, &noise);
             self.es_adam.ascend(&mut self.mean, &g);
         }
         let n_cx = (self.cfg.crossover_fraction * self.cfg.n_all as f64).round() as usize;
@@ -500,13 +539,26 @@ impl<E: Evaluator> Trainer<E> {
         self.update_lambda(&u);
         let row_n_rl = self.n_rl;
         self.n_rl = n_rl_next;
-        Ok(self.row(fitness, rank, row_n_rl, sac_phase, stats))
+
+        // The SAC phase last: its exploration episodes go out first, then the next generation's
+        // ES and crossover individuals, which the workers run while SAC trains.
+        let explore = if sac_phase { Some(self.explore()?) } else { None };
+        if self.generation + 1 < self.cfg.generations {
+            self.pending = Some(self.compose()?);
+        }
+        let learner_s = results_in.elapsed().as_secs_f64();
+        let stats = match explore {
+            Some(batch) => self.train(batch)?,
+            None => PhaseStats::default(),
+        };
+        Ok(Row { learner_s, ..self.row(fitness, rank, row_n_rl, sac_phase, stats) })
     }
 
     /// The `sac` preset's generation: exploration episodes, updates, then deterministic
     /// evaluation of the actor.
     fn sac_generation(&mut self) -> anyhow::Result<Row> {
-        let stats = self.sac_phase()?;
+        let batch = self.explore()?;
+        let stats = self.train(batch)?;
         let blob: Arc<[f32]> = Arc::from(&self.sac.as_ref().unwrap().actor_blob()[..self.layout.individual_len()]);
         let tasks: Vec<EvalTask> = (0..self.cfg.eval_episodes)
             .map(|_| EvalTask {
@@ -515,11 +567,11 @@ impl<E: Evaluator> Trainer<E> {
                 sign: 1.0,
                 lambda: 0.0,
                 mode: Mode::Deterministic,
-                env_seed: self.next_env_seed(),
+                env_seed: self.env_rng.next_u64(),
                 record: false,
             })
             .collect();
-        let out = self.evaluator.evaluate(&tasks)?;
+        let out = self.evaluator.evaluate(tasks)?;
         let steps: u64 = out.iter().map(|r| r.steps as u64).sum();
         self.env_steps += steps;
         self.eval_steps += steps;
@@ -530,21 +582,35 @@ impl<E: Evaluator> Trainer<E> {
             self.best = Some((mean, blob.to_vec()));
         }
         let rank = ranks(&fitness);
-        Ok(self.row(fitness, rank, 0, true, stats))
+        Ok(Row { learner_s: stats.seconds, ..self.row(fitness, rank, 0, true, stats) })
     }
 
-    /// A SAC phase: exploration episodes of the actor (uniform random before `start_steps`),
-    /// then `sac_updates_per_phase` updates (0: one per exploration step) once the replay holds
-    /// `start_steps` transitions, the
-    /// first `direction_steps` of them directed towards this generation's best individual.
-    fn sac_phase(&mut self) -> anyhow::Result<PhaseStats> {
+    /// Submits a SAC phase's exploration episodes of the actor (uniform random actions until the
+    /// replay holds `start_steps` transitions).
+    fn explore(&mut self) -> anyhow::Result<Batch> {
         let replay_len = self.replay.as_ref().unwrap().len();
         let mode = if replay_len < self.cfg.start_steps { Mode::Random } else { Mode::Stochastic };
         let blob: Arc<[f32]> = Arc::from(self.sac.as_ref().unwrap().actor_blob());
         let tasks: Vec<EvalTask> = (0..self.cfg.sac_explore_episodes)
-            .map(|_| EvalTask { blob: blob.clone(), noise_seed: 0, sign: 1.0, lambda: 0.0, mode, env_seed: self.next_env_seed(), record: true })
+            .map(|_| EvalTask {
+                blob: blob.clone(),
+                noise_seed: 0,
+                sign: 1.0,
+                lambda: 0.0,
+                mode,
+                env_seed: self.explore_rng.next_u64(),
+                record: true,
+            })
             .collect();
-        let explored: u64 = self.evaluate(&tasks, true)?.iter().map(|r| r.steps as u64).sum();
+        self.evaluator.submit(tasks)
+    }
+
+    /// The rest of a SAC phase: collects the exploration episodes, then runs
+    /// `sac_updates_per_phase` updates (0: one per exploration step) once the replay holds
+    /// `start_steps` transitions, the first `direction_steps` of them directed towards this
+    /// generation's best individual.
+    fn train(&mut self, exploration: Batch) -> anyhow::Result<PhaseStats> {
+        let explored: u64 = self.collect(exploration, true)?.iter().map(|r| r.steps as u64).sum();
         let updates = if self.cfg.sac_updates_per_phase == 0 { explored } else { self.cfg.sac_updates_per_phase };
         let mut stats = PhaseStats::default();
         if self.replay.as_ref().unwrap().len() < self.cfg.start_steps {
@@ -555,12 +621,14 @@ impl<E: Evaluator> Trainer<E> {
         let directed = self.cfg.direction != Direction::None && self.cfg.uses_population();
         let best = directed.then(|| sac.constant(&self.last_best));
         let replay = self.replay.as_mut().unwrap();
+        let t = Instant::now();
         for u in 0..updates {
             let batch = replay.sample(self.cfg.batch_size, sac.device);
             let guide = if u < self.cfg.direction_steps { best.as_ref() } else { None };
             let s = sac.update(&batch, guide);
             stats.add(&s, guide.is_some());
         }
+        stats.seconds = t.elapsed().as_secs_f64();
         Ok(stats)
     }
 
@@ -608,7 +676,9 @@ impl<E: Evaluator> Trainer<E> {
             direction: if s.directed == 0 { 0.0 } else { s.direction / s.directed as f64 },
             directed_updates: s.directed,
             wall_time_s: 0.0,
+            learner_s: 0.0,
             workers: self.evaluator.slots(),
+            wire: self.evaluator.counters(),
         }
     }
 
@@ -624,6 +694,15 @@ impl<E: Evaluator> Trainer<E> {
     }
 }
 
+/// A generation composed ahead: its tasks (the RL ones still without the actor), the batch of
+/// its ES and crossover tasks, and the random streams as they were before it was composed.
+struct Composed {
+    comp: Composition,
+    tasks: Vec<EvalTask>,
+    rest: Batch,
+    streams_before: [NoiseRng; 3],
+}
+
 /// Sums of a phase's update statistics.
 #[derive(Clone, Copy, Debug, Default)]
 struct PhaseStats {
@@ -632,6 +711,8 @@ struct PhaseStats {
     actor: f64,
     directed: u64,
     direction: f64,
+    /// Wall time of the updates.
+    seconds: f64,
 }
 
 impl PhaseStats {

@@ -42,7 +42,7 @@ fn mean_return(cfg: &Config, individual: &[f32]) -> f64 {
     let tasks: Vec<EvalTask> = (0..5)
         .map(|k| EvalTask { blob: blob.clone(), noise_seed: 0, sign: 1.0, lambda: 0.0, mode: Mode::Deterministic, env_seed: 0xe7a1 + k, record: false })
         .collect();
-    ev.evaluate(&tasks).unwrap().iter().map(|r| r.fitness).sum::<f64>() / 5.0
+    ev.evaluate(tasks).unwrap().iter().map(|r| r.fitness).sum::<f64>() / 5.0
 }
 
 #[test]

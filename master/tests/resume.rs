@@ -26,28 +26,35 @@ fn config(dir: &Path) -> PathBuf {
     let path = dir.join("small.toml");
     let text = format!(
         "preset = \"aesac\"\nenv = \"Hopper-v5\"\nseed = 21\ngenerations = {}\nhidden = 32\nstart_steps = 300\nbatch_size = 32\n\
-         sac_updates_per_phase = 20\ndirection_steps = 5\ncheckpoint_every = 1\nthreads = 2\n",
+         sac_updates_per_phase = 20\ndirection_steps = 5\ncheckpoint_every = 1\n",
         2 * N
     );
     std::fs::write(&path, text).unwrap();
     path
 }
 
-/// The metrics rows without the wall clock.
+/// The metrics rows without the fields that depend on where and when rollouts ran.
 fn rows(run: &Path) -> Vec<BTreeMap<String, Value>> {
     std::fs::read_to_string(run.join("metrics.jsonl"))
         .unwrap()
         .lines()
         .map(|l| {
             let mut m: BTreeMap<String, Value> = serde_json::from_str(l).unwrap();
-            m.remove("wall_time_s");
+            for k in aerl_master::trainer::RUNTIME_FIELDS {
+                m.remove(k);
+            }
             m
         })
         .collect()
 }
 
 fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    std::fs::read_dir(dir).unwrap().map(|e| e.unwrap()).map(|e| (e.file_name().into_string().unwrap(), std::fs::read(e.path()).unwrap())).collect()
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap())
+        .filter(|e| e.file_type().unwrap().is_file())
+        .map(|e| (e.file_name().into_string().unwrap(), std::fs::read(e.path()).unwrap()))
+        .collect()
 }
 
 #[test]

@@ -19,12 +19,11 @@ fn small(preset: &str) -> Config {
     c.sac_updates_per_phase = 10;
     c.direction_steps = 4;
     c.generations = 8;
-    c.threads = 2;
     c
 }
 
 fn rows(cfg: Config) -> Vec<Row> {
-    let ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), cfg.threads).unwrap();
+    let ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
     let mut t = Trainer::new(cfg.clone(), ev, None).unwrap();
     (0..cfg.generations).map(|_| t.step().unwrap()).collect()
 }

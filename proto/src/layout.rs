@@ -59,7 +59,7 @@ impl Linear {
 }
 
 /// Shapes of the policy network for one task.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub struct PolicyLayout {
     /// Observation size.
     pub obs_dim: usize,

@@ -6,10 +6,14 @@
 //! - [`detmath`]: `ln`, `exp`, `tanh` from IEEE-754 basic operations only, so that every machine
 //!   computes the same bits (the platform's libm is not bound to).
 //! - [`codec`]: the wire codec (serde + bincode 2) behind one pair of functions.
+//! - [`messages`]: blobs, tasks and results, versioned, size-limited and checked on receipt.
+//! - [`keys`]: the Zenoh key expressions, namespaced by run and worker.
 
 pub mod codec;
 pub mod detmath;
+pub mod keys;
 pub mod layout;
+pub mod messages;
 pub mod noise;
 
 /// Version of the learner-worker protocol; every message carries it.

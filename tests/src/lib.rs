@@ -61,3 +61,66 @@ pub fn close(a: f64, b: f64, rel: f64, abs: f64) -> bool {
     }
     (a - b).abs() <= abs.max(rel * a.abs().max(b.abs()))
 }
+
+/// A binary of the workspace (`aerl`, `aerl-worker`), next to the test executables' directory.
+/// `cargo test --workspace` builds them.
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let path = exe.parent().and_then(|deps| deps.parent()).unwrap().join(name);
+    assert!(path.is_file(), "{} is not built: run the tests with `cargo test --workspace` (scripts/test.sh does)", path.display());
+    path
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A fresh scratch directory for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("aerl-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The metrics rows of a run directory.
+pub fn metrics(run_dir: &std::path::Path) -> Vec<serde_json::Map<String, Value>> {
+    let text = std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap_or_default();
+    text.lines().map(|l| serde_json::from_str::<Value>(l).unwrap().as_object().unwrap().clone()).collect()
+}
+
+/// What a run computes, per generation: every field but the clock, the worker count and the wire
+/// counters (which depend on who ran what, not on the algorithm).
+pub fn algorithm_rows(run_dir: &std::path::Path) -> Vec<serde_json::Map<String, Value>> {
+    metrics(run_dir)
+        .into_iter()
+        .map(|mut r| {
+            for k in aerl_master::trainer::RUNTIME_FIELDS {
+                r.remove(k);
+            }
+            r
+        })
+        .collect()
+}
+
+/// Sends SIGKILL (9) or SIGTERM (15) to `pid`.
+pub fn signal(pid: u32, sig: i32) {
+    unsafe extern "C" {
+        fn kill(pid: i32, sig: i32) -> i32;
+    }
+    // SAFETY: signalling a child process of the test.
+    unsafe { kill(pid as i32, sig) };
+}
+
+/// Waits up to `limit` for `cond`, polling.
+pub fn wait_for(limit: std::time::Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let end = std::time::Instant::now() + limit;
+    while std::time::Instant::now() < end {
+        if cond() {
+            return true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    cond()
+}

@@ -7,6 +7,9 @@ pub mod env;
 pub mod mujoco_log;
 pub mod policy;
 pub mod rollout;
+pub mod serve;
+pub mod session;
+pub mod signals;
 pub mod task;
 
 pub use env::{Env, EnvError, StepOutcome};

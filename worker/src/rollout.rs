@@ -3,21 +3,11 @@
 //! of steps, and optionally the transitions `(s, a, r, s', terminated)` as `f32`.
 
 use aerl_proto::layout::{PolicyLayout, scale_action};
+pub use aerl_proto::messages::{Mode, Transitions};
 use aerl_proto::noise::{NoiseRng, derive_seed, perturb};
 
 use crate::env::{Env, EnvError};
 use crate::policy::{Policy, PolicyError};
-
-/// How actions are chosen during a rollout.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Mode {
-    /// `tanh(mean)` of the individual (population evaluation).
-    Deterministic,
-    /// tanh-Gaussian samples of the SAC actor (exploration episodes; blob must be an actor blob).
-    Stochastic,
-    /// Uniform random actions in the bounds (SAC warm-up before `start_steps`; blob ignored).
-    Random,
-}
 
 /// What to roll out. `B` holds the base blob: a borrowed `&[f32]`, or a shared `Arc<[f32]>`
 /// when the request is queued.
@@ -37,35 +27,6 @@ pub struct RolloutRequest<B> {
     pub env_seed: u64,
     /// Whether to return the transitions.
     pub record: bool,
-}
-
-/// Transitions of one episode, structure-of-arrays, `f32`. `act` is the normalised action in
-/// [-1, 1] (before scaling to the task's bounds), as the SAC actor produces it.
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Transitions {
-    pub obs_dim: usize,
-    pub act_dim: usize,
-    /// `len * obs_dim` states `s`.
-    pub obs: Vec<f32>,
-    /// `len * act_dim` actions `a`.
-    pub act: Vec<f32>,
-    /// `len` rewards `r`.
-    pub reward: Vec<f32>,
-    /// `len * obs_dim` next states `s'`.
-    pub next_obs: Vec<f32>,
-    /// `len` flags: `s'` is terminal (not a truncation).
-    pub terminated: Vec<bool>,
-}
-
-impl Transitions {
-    /// Number of transitions.
-    pub fn len(&self) -> usize {
-        self.reward.len()
-    }
-    /// Whether there are none.
-    pub fn is_empty(&self) -> bool {
-        self.reward.is_empty()
-    }
 }
 
 /// The result of one episode.

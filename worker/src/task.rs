@@ -17,7 +17,18 @@ pub enum Task {
 }
 
 /// Gymnasium's `max_episode_steps` for every task here (the `TimeLimit` wrapper).
-pub const MAX_EPISODE_STEPS: u32 = 1000;
+pub use aerl_proto::messages::MAX_EPISODE_STEPS;
+
+/// Identity of this build's task implementations (task ids, dimensions, frame skips and the
+/// worker's version): learner and worker must agree on it for runs to be reproducible.
+pub fn task_set_id() -> u64 {
+    let mut text = format!("aerl-worker {}", env!("CARGO_PKG_VERSION"));
+    for t in Task::ALL {
+        text.push_str(&format!(";{}:{}:{}:{}", t.id(), t.obs_dim(), t.act_dim(), t.frame_skip()));
+    }
+    // FNV-1a, 64 bits.
+    text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
 
 /// How the reset noise on `qvel` is drawn (`qpos` always gets `uniform(-scale, scale)`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

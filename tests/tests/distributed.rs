@@ -1,0 +1,270 @@
+//! The distributed runtime end to end: `aerl train` and `aerl-worker` processes on loopback.
+//!
+//! - the two-process run (learner + 1 worker) trains `aesac` on InvertedPendulum-v5 and improves;
+//! - 1 and 3 workers give the same per-generation fitness and ranking (`es`, `aesac`), and the
+//!   same as the in-process evaluator;
+//! - a worker SIGKILLed mid-generation, a time with no worker at all, and workers joining
+//!   mid-run leave the results identical to an undisturbed run's;
+//! - bad messages injected from another Zenoh client change nothing and are counted.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use aerl_proto::messages::{self, Outcome, TaskResult, TaskSpec, Transitions};
+use aerl_tests::{algorithm_rows, assets, bin, free_port, metrics, scratch, signal, wait_for};
+use zenoh::Wait;
+
+/// A small run's config file.
+fn config(dir: &Path, preset: &str, env: &str, generations: u64, extra: &str) -> PathBuf {
+    let path = dir.join(format!("{preset}.toml"));
+    let mut keys: Vec<(String, String)> = [
+        ("preset", format!("\"{preset}\"")),
+        ("env", format!("\"{env}\"")),
+        ("seed", "7".into()),
+        ("generations", generations.to_string()),
+        ("hidden", "16".into()),
+        ("start_steps", "200".into()),
+        ("batch_size", "32".into()),
+        ("sac_updates_per_phase", "20".into()),
+        ("direction_steps", "5".into()),
+        ("checkpoint_every", "0".into()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    // `extra` overrides: "key = value" lines.
+    for line in extra.lines().filter(|l| !l.trim().is_empty()) {
+        let (k, v) = line.split_once('=').unwrap();
+        keys.retain(|(key, _)| key != k.trim());
+        keys.push((k.trim().to_string(), v.trim().to_string()));
+    }
+    let text: String = keys.iter().map(|(k, v)| format!("{k} = {v}\n")).collect();
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// `aerl train` with `cfg` into `run_dir`, with extra arguments; stderr goes to `run_dir.log`.
+fn learner(cfg: &Path, run_dir: &Path, args: &[&str]) -> Child {
+    let log = std::fs::File::create(run_dir.with_extension("log")).unwrap();
+    Command::new(bin("aerl"))
+        .arg("train")
+        .arg("--config")
+        .arg(cfg)
+        .arg("--run-dir")
+        .arg(run_dir)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap()
+}
+
+/// An `aerl-worker` connected to `port`, slowed by `sleep_us` per step.
+fn worker(port: u16, sleep_us: u64, log: &Path) -> Child {
+    let log = std::fs::File::create(log).unwrap();
+    Command::new(bin("aerl-worker"))
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--slots", "1", "--step-sleep-us", &sleep_us.to_string()])
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap()
+}
+
+/// Waits for `child` (up to `limit`) and asserts it succeeded, showing its log if not.
+fn finish(mut child: Child, log: &Path, limit: Duration) {
+    let done = wait_for(limit, || child.try_wait().unwrap().is_some());
+    if !done {
+        let _ = child.kill();
+    }
+    let status = child.wait().unwrap();
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    assert!(done && status.success(), "process failed ({status}):\n{}", &text[text.len().saturating_sub(4000)..]);
+}
+
+/// A run with `--local-workers n`, to completion.
+fn run_local(dir: &Path, cfg: &Path, name: &str, n: usize) -> PathBuf {
+    let run = dir.join(name);
+    let child = learner(cfg, &run, &["--local-workers", &n.to_string()]);
+    finish(child, &run.with_extension("log"), Duration::from_secs(240));
+    run
+}
+
+#[test]
+fn learner_and_one_worker_train_aesac_and_improve() {
+    // The learning smoke test's network (64 wide) and warm-up (1,000 steps); InvertedPendulum's
+    // best individual goes from ~10 to ~90 within 16 generations here (~30 s on 2 cores).
+    let dir = scratch("two-process");
+    let cfg = config(&dir, "aesac", "InvertedPendulum-v5", 16, "hidden = 64\nstart_steps = 1000\nsac_updates_per_phase = 1000\nbatch_size = 256\ndirection_steps = 100\n");
+    let run = run_local(&dir, &cfg, "run", 1);
+    let rows = metrics(&run);
+    assert_eq!(rows.len(), 16);
+    let best = |r: &serde_json::Map<String, serde_json::Value>| r["best_fitness"].as_f64().unwrap();
+    let first = best(&rows[0]);
+    let last: f64 = rows[13..].iter().map(best).sum::<f64>() / 3.0;
+    assert!(rows.iter().all(|r| r["workers"] == 1), "the run did not see exactly one worker slot");
+    assert!(rows.last().unwrap()["sac_updates"].as_u64().unwrap() > 0, "SAC never trained");
+    assert!(last > 2.0 * first && last > 40.0, "no improvement: best {first} in generation 0, {last} over the last three");
+}
+
+#[test]
+fn one_and_three_workers_give_the_same_run_as_in_process() {
+    let dir = scratch("reproducible");
+    for preset in ["es", "aesac"] {
+        let cfg = config(&dir, preset, "Hopper-v5", 5, "");
+        let one = run_local(&dir, &cfg, &format!("{preset}-1"), 1);
+        let three = run_local(&dir, &cfg, &format!("{preset}-3"), 3);
+        let (a, b) = (algorithm_rows(&one), algorithm_rows(&three));
+        assert_eq!(a.len(), 5);
+        assert_eq!(a, b, "{preset}: 1 and 3 workers differ");
+        assert!(metrics(&three).iter().all(|r| r["workers"] == 3));
+        // The same as the in-process evaluator, through the library.
+        let c = aerl_master::config::Config::from_file(&cfg).unwrap();
+        let ev = aerl_master::evaluator::InProcess::new(c.task().unwrap(), c.layout().unwrap(), &assets(), 2).unwrap();
+        let local = dir.join(format!("{preset}-inprocess"));
+        let mut t = aerl_master::trainer::Trainer::new(c, ev, Some(&local)).unwrap();
+        assert!(t.run(|_| {}).unwrap());
+        assert_eq!(algorithm_rows(&local), a, "{preset}: Zenoh workers and the in-process evaluator differ");
+    }
+}
+
+#[test]
+fn killed_and_joining_workers_and_no_workers_leave_the_run_unchanged() {
+    let dir = scratch("faults");
+    let cfg = config(&dir, "aesac", "Hopper-v5", 8, "");
+    let reference = run_local(&dir, &cfg, "undisturbed", 1);
+
+    let port = free_port();
+    let run = dir.join("disturbed");
+    let log = run.with_extension("log");
+    let child = learner(&cfg, &run, &["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}")]);
+    let mut a = worker(port, 3000, &dir.join("a.log"));
+    assert!(wait_for(Duration::from_secs(60), || metrics(&run).len() >= 2), "no progress with worker a");
+    // SIGKILL mid-generation: its task is lost and must be re-issued.
+    signal(a.id(), 9);
+    a.wait().unwrap();
+    // With no worker at all the learner waits.
+    std::thread::sleep(Duration::from_secs(2));
+    let stalled = metrics(&run).len();
+    std::thread::sleep(Duration::from_millis(2500));
+    assert_eq!(metrics(&run).len(), stalled, "generations finished with no worker connected");
+    assert!(stalled < 8, "the run finished before the fault");
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert!(said.contains("worker left"), "the learner did not notice the killed worker:\n{said}");
+    assert!(said.contains("no workers: waiting"), "the learner did not say it waits for workers:\n{said}");
+    // Workers join mid-run: one now, another a generation later.
+    let mut b = worker(port, 200, &dir.join("b.log"));
+    assert!(wait_for(Duration::from_secs(60), || metrics(&run).len() > stalled), "no progress after worker b joined");
+    let mut c = worker(port, 200, &dir.join("c.log"));
+    finish(child, &log, Duration::from_secs(240));
+    for w in [&mut b, &mut c] {
+        signal(w.id(), 15);
+        assert!(wait_for(Duration::from_secs(10), || w.try_wait().unwrap().is_some()), "a worker did not stop on SIGTERM");
+        assert!(w.wait().unwrap().success(), "a worker exited badly on SIGTERM");
+    }
+    assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "faults changed the run");
+    let last = metrics(&run).pop().unwrap();
+    assert!(last["reissued"].as_u64().unwrap() >= 1, "the killed worker's task was never re-issued: {last:?}");
+    assert_eq!(last["workers"], 2);
+}
+
+/// Task messages the injector saw: (run, worker, spec).
+type Seen = Arc<Mutex<Vec<(String, String, TaskSpec)>>>;
+
+#[test]
+fn bad_messages_from_another_client_change_nothing() {
+    let dir = scratch("bad-input");
+    let cfg = config(&dir, "aesac", "Hopper-v5", 6, "");
+    let reference = run_local(&dir, &cfg, "clean", 1);
+
+    let port = free_port();
+    let run = dir.join("attacked");
+    let log = run.with_extension("log");
+    let mut child = learner(&cfg, &run, &["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}")]);
+    let mut w = worker(port, 2000, &dir.join("worker.log"));
+
+    // The intruder: a plain Zenoh client on the learner's router that watches the tasks.
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"client\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]")).unwrap();
+    zc.insert_json5("connect/timeout_ms", "10000").unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let z = zenoh::open(zc).wait().unwrap();
+    let seen: Seen = Arc::default();
+    let s = seen.clone();
+    let _tasks = z
+        .declare_subscriber("aerl/*/task/*")
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str().to_string();
+            let parts: Vec<&str> = key.split('/').collect();
+            if let Ok((run, spec)) = messages::decode::<TaskSpec>(&sample.payload().to_bytes(), 1 << 20, None) {
+                s.lock().unwrap().push((run, parts[3].to_string(), spec));
+            }
+        })
+        .wait()
+        .unwrap();
+    let _junk_token = z.liveliness().declare_token("aerl/workers/not-a-worker").wait().unwrap();
+
+    let mut attacked = BTreeSet::new();
+    let mut rounds = 0;
+    while child.try_wait().unwrap().is_none() && rounds < 400 {
+        std::thread::sleep(Duration::from_millis(50));
+        let tasks = seen.lock().unwrap().clone();
+        let Some((run_id, worker_id, _)) = tasks.last().cloned() else { continue };
+        rounds += 1;
+        let result_key = format!("aerl/{run_id}/result/{worker_id}");
+        let put = |key: &str, bytes: Vec<u8>| z.put(key, bytes).wait().unwrap();
+        let done = |task: u64, fitness: f64, transitions: Option<Transitions>| TaskResult {
+            task,
+            worker: worker_id.clone(),
+            outcome: Outcome::Done { fitness, steps: 10, terminated: false, transitions, seconds: 0.5 },
+        };
+        // Garbage, and garbage to the worker.
+        put(&result_key, (0..200u32).map(|i| (i * 37 + rounds) as u8).collect());
+        put(&format!("aerl/{run_id}/task/{worker_id}"), vec![0xff; 64]);
+        // Another protocol version; another run; an unknown task; a finished task; oversized.
+        put(&result_key, aerl_proto::codec::encode(&(aerl_proto::PROTOCOL_VERSION + 1, &run_id, &done(0, 1.0, None))).unwrap());
+        put(&result_key, messages::encode("rother", &done(tasks[0].2.id, 1e9, None)).unwrap());
+        put(&result_key, messages::encode(&run_id, &done(u64::MAX / 2, 1e9, None)).unwrap());
+        if !metrics(&run).is_empty() {
+            // Task 0 belongs to generation 0, which is over once its row is written.
+            put(&result_key, messages::encode(&run_id, &done(0, 1e9, None)).unwrap());
+        }
+        if rounds % 20 == 1 {
+            put(&result_key, vec![0u8; messages::MAX_RESULT_BYTES + 1]);
+        }
+        // NaN and inf for tasks in flight, from the very worker that runs them.
+        for (_, _, spec) in tasks.iter().rev().take(3) {
+            if !attacked.insert(spec.id) {
+                continue;
+            }
+            let (o, a) = (spec.layout.obs_dim, spec.layout.act_dim);
+            let t = spec.record.then(|| Transitions {
+                obs_dim: o,
+                act_dim: a,
+                obs: vec![0.0; 10 * o],
+                act: vec![0.0; 10 * a],
+                reward: vec![f32::INFINITY; 10],
+                next_obs: vec![0.0; 10 * o],
+                terminated: vec![false; 10],
+            });
+            let fitness = if spec.record { 5.0 } else { f64::NAN };
+            put(&result_key, messages::encode(&run_id, &done(spec.id, fitness, t)).unwrap());
+        }
+    }
+    finish(child, &log, Duration::from_secs(240));
+    signal(w.id(), 15);
+    let _ = w.wait();
+    assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "injected messages changed the run");
+    let last = metrics(&run).pop().unwrap();
+    for counter in ["rejected_malformed", "rejected_oversized", "rejected_version", "rejected_run", "rejected_unknown_task", "rejected_invalid"] {
+        assert!(last[counter].as_u64().unwrap() >= 1, "{counter} was never counted: {last:?}");
+    }
+    assert!(last["duplicates"].as_u64().unwrap() >= 1, "a result for a finished task was not ignored as such");
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert!(said.contains("rejected"), "no log line for the rejected messages");
+    let worker_said = std::fs::read_to_string(dir.join("worker.log")).unwrap();
+    assert!(worker_said.contains("dropping a bad task message"), "the worker did not log the bad task:\n{worker_said}");
+}

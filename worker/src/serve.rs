@@ -1,0 +1,246 @@
+//! The worker process: a Zenoh client that advertises its rollout slots with a liveliness token,
+//! takes tasks from any learner on its router, fetches (and caches) the blobs they name,
+//! rebuilds each individual from its seed, runs the episode and puts the result back.
+//!
+//! A worker holds no state a learner needs: killed at any moment, its tasks are re-issued. On
+//! SIGTERM it withdraws its token, finishes the episodes it is running, answers them and exits.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::str::FromStr;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use aerl_proto::PROTOCOL_VERSION;
+use aerl_proto::keys::{self, WorkerAd};
+use aerl_proto::layout::PolicyLayout;
+use aerl_proto::messages::{self, Blob, BlobId, Outcome, TaskResult, TaskSpec, WireError};
+use anyhow::Context;
+use tracing::{debug, info, warn};
+use zenoh::{Session, Wait};
+
+use crate::rollout::{Roller, RolloutRequest};
+use crate::task::{Task, task_set_id};
+use crate::{Env, signals};
+
+/// How a worker runs.
+pub struct Options {
+    /// Zenoh configuration (client mode, the router's endpoint).
+    pub zenoh: zenoh::Config,
+    /// Rollouts run at once (one thread each).
+    pub slots: usize,
+    /// Directory of the MJCF assets.
+    pub assets: PathBuf,
+    /// Benchmarks only: sleep this long per environment step, to stand in for a slow simulator.
+    pub step_sleep: Duration,
+}
+
+/// Blobs kept per worker (the bases of about two generations).
+const CACHE_BLOBS: usize = 16;
+/// How long a blob fetch may take before the task is refused (and re-issued by the learner).
+const FETCH_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Runs a worker until SIGINT/SIGTERM.
+pub fn serve(opts: Options) -> anyhow::Result<()> {
+    anyhow::ensure!(opts.slots >= 1, "a worker needs at least one slot");
+    let id = crate::session::fresh_id('w');
+    let session = zenoh::open(opts.zenoh).wait().map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
+    let (tx, rx) = channel::<(String, Vec<u8>)>();
+    let tx = Mutex::new(tx);
+    let subscriber = session
+        .declare_subscriber(keys::tasks_of(&id))
+        .callback(move |s| {
+            let _ = tx.lock().unwrap().send((s.key_expr().as_str().to_string(), s.payload().to_bytes().into_owned()));
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to tasks: {e}"))?;
+    let ad = WorkerAd { worker: id.clone(), version: PROTOCOL_VERSION, task_set: task_set_id(), slots: opts.slots };
+    let token = session.liveliness().declare_token(ad.key()).wait().map_err(|e| anyhow::anyhow!("cannot declare liveliness: {e}"))?;
+    info!(worker = %id, slots = opts.slots, "worker ready; waiting for tasks");
+
+    let shared = Arc::new(Slots {
+        id: id.clone(),
+        session: session.clone(),
+        inbox: Mutex::new(rx),
+        cache: Mutex::new(Cache::default()),
+        assets: opts.assets,
+        step_sleep: opts.step_sleep,
+    });
+    let threads: Vec<_> = (0..opts.slots)
+        .map(|k| {
+            let s = shared.clone();
+            std::thread::Builder::new().name(format!("slot-{k}")).spawn(move || s.run_slot()).context("cannot start a slot thread")
+        })
+        .collect::<anyhow::Result<_>>()?;
+    while !signals::stop_requested() {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    info!(worker = %id, "stopping: withdrawing from the learner, finishing the running episodes");
+    let _ = token.undeclare().wait();
+    let _ = subscriber.undeclare().wait();
+    for t in threads {
+        let _ = t.join();
+    }
+    let _ = session.close().wait();
+    info!(worker = %id, "stopped");
+    Ok(())
+}
+
+/// Bounded blob cache, oldest out first.
+#[derive(Default)]
+struct Cache {
+    blobs: HashMap<BlobId, Arc<[f32]>>,
+    order: VecDeque<BlobId>,
+}
+
+/// What the slot threads share.
+struct Slots {
+    id: String,
+    session: Session,
+    inbox: Mutex<Receiver<(String, Vec<u8>)>>,
+    cache: Mutex<Cache>,
+    assets: PathBuf,
+    step_sleep: Duration,
+}
+
+impl Slots {
+    /// One slot: takes tasks until a stop is asked for; the running episode is finished first.
+    fn run_slot(&self) {
+        let mut rollers: HashMap<(Task, PolicyLayout), Roller> = HashMap::new();
+        while !signals::stop_requested() {
+            let next = self.inbox.lock().unwrap().recv_timeout(Duration::from_millis(100));
+            match next {
+                Ok((key, bytes)) => self.handle(&key, &bytes, &mut rollers),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+    }
+
+    fn handle(&self, key: &str, bytes: &[u8], rollers: &mut HashMap<(Task, PolicyLayout), Roller>) {
+        let Some(run) = keys::run_of(key) else {
+            warn!(key, "dropping a message on a key that names no run");
+            return;
+        };
+        let spec: TaskSpec = match messages::decode(bytes, messages::MAX_TASK_BYTES, Some(run)) {
+            Ok((_, spec)) => spec,
+            Err(e @ WireError::Version { .. }) => {
+                warn!(run, "refusing a task: {e}; run learner and workers of the same release");
+                return;
+            }
+            Err(e) => {
+                warn!(run, kind = e.kind(), "dropping a bad task message: {e}");
+                return;
+            }
+        };
+        let started = std::time::Instant::now();
+        let outcome = match self.run_task(run, &spec, rollers, started) {
+            Ok(o) => o,
+            Err(reason) => {
+                warn!(run, task = spec.id, "refusing task: {reason}");
+                Outcome::Refused { reason }
+            }
+        };
+        let result = TaskResult { task: spec.id, worker: self.id.clone(), outcome };
+        match messages::encode(run, &result) {
+            Ok(payload) => {
+                if let Err(e) = self.session.put(keys::result(run, &self.id), payload).wait() {
+                    warn!(run, task = spec.id, "cannot send the result: {e}");
+                }
+            }
+            Err(e) => warn!(run, task = spec.id, "cannot encode the result: {e}"),
+        }
+    }
+
+    /// Runs one task; `Err` is the reason it is refused.
+    fn run_task(
+        &self,
+        run: &str,
+        spec: &TaskSpec,
+        rollers: &mut HashMap<(Task, PolicyLayout), Roller>,
+        started: std::time::Instant,
+    ) -> Result<Outcome, String> {
+        spec.check().map_err(|e| e.to_string())?;
+        let task = Task::from_str(&spec.env).map_err(|e| e.to_string())?;
+        if spec.task_set != task_set_id() {
+            return Err(format!(
+                "task set {:016x} expected, this worker implements {:016x}; run learner and workers of the same release",
+                spec.task_set,
+                task_set_id()
+            ));
+        }
+        let l = spec.layout;
+        if (l.obs_dim, l.act_dim) != (task.obs_dim(), task.act_dim()) {
+            return Err(format!("layout {l:?} does not fit {task} ({} obs, {} act)", task.obs_dim(), task.act_dim()));
+        }
+        let blob = self.blob(run, spec.blob)?;
+        if !spec.blob_fits(blob.len()) {
+            return Err(format!("blob {} of {} values does not fit layout {l:?} in mode {:?}", spec.blob, blob.len(), spec.mode));
+        }
+        let roller = match rollers.entry((task, l)) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(v) => {
+                let env = Env::new(task, &self.assets).map_err(|e| format!("cannot load {task}: {e}"))?;
+                v.insert(Roller::new(env, l))
+            }
+        };
+        let req = RolloutRequest {
+            blob: &blob[..],
+            noise_seed: spec.noise_seed,
+            sign: spec.sign,
+            lambda: spec.lambda,
+            mode: spec.mode,
+            env_seed: spec.env_seed,
+            record: spec.record,
+        };
+        let r = roller.run(&req).map_err(|e| e.to_string())?;
+        if !self.step_sleep.is_zero() {
+            std::thread::sleep(self.step_sleep * r.steps);
+        }
+        debug!(run, task = spec.id, fitness = r.fitness, steps = r.steps, "task done");
+        let seconds = started.elapsed().as_secs_f32();
+        Ok(Outcome::Done { fitness: r.fitness, steps: r.steps, terminated: r.terminated, transitions: r.transitions, seconds })
+    }
+
+    /// The blob `id` of `run`, from the cache or fetched from the learner (and checked against
+    /// its address).
+    fn blob(&self, run: &str, id: BlobId) -> Result<Arc<[f32]>, String> {
+        if let Some(b) = self.cache.lock().unwrap().blobs.get(&id) {
+            return Ok(b.clone());
+        }
+        let replies = self
+            .session
+            .get(keys::blob(run, id))
+            .timeout(FETCH_TIMEOUT)
+            .wait()
+            .map_err(|e| format!("cannot ask for blob {id}: {e}"))?;
+        let mut last = format!("no learner answered for blob {id}");
+        while let Ok(reply) = replies.recv() {
+            let sample = match reply.result() {
+                Ok(s) => s,
+                Err(e) => {
+                    last = format!("blob {id}: the learner answered {}", String::from_utf8_lossy(&e.payload().to_bytes()));
+                    continue;
+                }
+            };
+            match messages::decode::<Blob>(&sample.payload().to_bytes(), messages::MAX_BLOB_BYTES, Some(run)) {
+                Ok((_, b)) if b.id == id && BlobId::of(&b.values) == id => {
+                    let values: Arc<[f32]> = b.values.into();
+                    let mut c = self.cache.lock().unwrap();
+                    if c.blobs.insert(id, values.clone()).is_none() {
+                        c.order.push_back(id);
+                    }
+                    while c.order.len() > CACHE_BLOBS {
+                        let old = c.order.pop_front().unwrap();
+                        c.blobs.remove(&old);
+                    }
+                    return Ok(values);
+                }
+                Ok(_) => last = format!("blob {id}: the reply does not hash to its address"),
+                Err(e) => last = format!("blob {id}: {e}"),
+            }
+        }
+        Err(last)
+    }
+}
