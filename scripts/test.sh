@@ -4,6 +4,19 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/setup.sh
+# System tools some tests use: openssl (deploy/make-certs.sh) and a TrueType font (aerl plot).
+need=()
+command -v openssl >/dev/null 2>&1 || need+=(openssl)
+[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || [ -n "${AERL_FONT:-}" ] || need+=(fonts-dejavu-core)
+if [ ${#need[@]} -gt 0 ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "aerl tests: installing ${need[*]}" >&2
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
+    else
+        echo "aerl tests: need ${need[*]} (Debian: sudo apt-get install ${need[*]})" >&2
+        exit 1
+    fi
+fi
 if [ "$#" -eq 0 ]; then set -- --workspace; fi
 log="$(mktemp)"
 trap 'rm -f "$log"' EXIT

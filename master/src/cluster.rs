@@ -61,7 +61,9 @@ pub struct Cluster {
     events: Sender<Event>,
     shared: Arc<Shared>,
     dispatcher: Option<JoinHandle<()>>,
-    blob_server: Option<JoinHandle<()>>,
+    _blob_server: zenoh::query::Queryable<()>,
+    /// Whether dropping this evaluator closes the session.
+    owns_session: bool,
     waiting: HashMap<u64, Receiver<anyhow::Result<Vec<Rollout>>>>,
     next_batch: u64,
     next_task: u64,
@@ -72,7 +74,16 @@ impl Cluster {
     /// Opens the learner's session with `zenoh` and starts serving; rollouts are of `task` with
     /// policies of `layout`; a task unanswered after `task_timeout` goes to another worker.
     pub fn new(zenoh: zenoh::Config, task: Task, layout: PolicyLayout, task_timeout: Duration) -> anyhow::Result<Self> {
-        let session = zenoh::open(zenoh).wait().map_err(|e| anyhow::anyhow!("cannot open the learner's Zenoh session: {e}"))?;
+        let session = open(zenoh)?;
+        let mut c = Cluster::on_session(&session, task, layout, task_timeout)?;
+        c.owns_session = true;
+        Ok(c)
+    }
+
+    /// An evaluator of its own run on an open `session` (several runs may share one session and
+    /// its workers: an experiment grid).
+    pub fn on_session(session: &Session, task: Task, layout: PolicyLayout, task_timeout: Duration) -> anyhow::Result<Self> {
+        let session = session.clone();
         let run = aerl_worker::session::fresh_id('r');
         let shared = Arc::new(Shared { counters: Mutex::default(), slots: Mutex::new(0), blobs: Mutex::default() });
         let (tx, rx) = channel();
@@ -95,11 +106,11 @@ impl Cluster {
             })
             .wait()
             .map_err(|e| zerr("result subscriber", e))?;
-        let queryable = session.declare_queryable(keys::blobs(&run)).wait().map_err(|e| zerr("blob queryable", e))?;
         let blob_server = {
             let (shared, run) = (shared.clone(), run.clone());
-            std::thread::Builder::new().name("blob-server".into()).spawn(move || {
-                while let Ok(q) = queryable.recv() {
+            session
+                .declare_queryable(keys::blobs(&run))
+                .callback(move |q| {
                     let id = q.key_expr().as_str().rsplit('/').next().and_then(|s| s.parse::<BlobId>().ok());
                     let found = id.and_then(|id| shared.blobs.lock().unwrap().get(&id).map(|(b, _)| b.clone()));
                     match found {
@@ -112,8 +123,9 @@ impl Cluster {
                             let _ = q.reply_err(format!("run {run} holds no blob at {}", q.key_expr())).wait();
                         }
                     }
-                }
-            })?
+                })
+                .wait()
+                .map_err(|e| zerr("blob queryable", e))?
         };
         let dispatcher = Dispatcher {
             session: session.clone(),
@@ -140,7 +152,8 @@ impl Cluster {
             events: tx,
             shared,
             dispatcher: Some(dispatcher),
-            blob_server: Some(blob_server),
+            _blob_server: blob_server,
+            owns_session: false,
             waiting: HashMap::new(),
             next_batch: 0,
             next_task: 0,
@@ -155,7 +168,7 @@ impl Cluster {
 
     /// The endpoints the learner's session listens on (what workers `--connect` to).
     pub fn locators(&self) -> Vec<String> {
-        self.session.info().locators().wait().into_iter().map(|l| l.to_string()).collect()
+        locators(&self.session)
     }
 
     /// Registers the blob of `values` for one more task; returns its address.
@@ -237,11 +250,20 @@ impl Drop for Cluster {
             let _ = d.join();
         }
         self._subscribers.clear();
-        let _ = self.session.close().wait();
-        if let Some(b) = self.blob_server.take() {
-            let _ = b.join();
+        if self.owns_session {
+            let _ = self.session.close().wait();
         }
     }
+}
+
+/// Opens the learner's session.
+pub fn open(zenoh: zenoh::Config) -> anyhow::Result<Session> {
+    zenoh::open(zenoh).wait().map_err(|e| anyhow::anyhow!("cannot open the learner's Zenoh session: {e}"))
+}
+
+/// The endpoints `session` listens on (what workers `--connect` to).
+pub fn locators(session: &Session) -> Vec<String> {
+    session.info().locators().wait().into_iter().map(|l| l.to_string()).collect()
 }
 
 /// A worker the dispatcher may hand tasks to.

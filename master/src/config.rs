@@ -123,6 +123,8 @@ pub struct Config {
     pub eval_episodes: usize,
     /// Generations between checkpoints (0 = only at the end and on SIGINT/SIGTERM).
     pub checkpoint_every: u64,
+    /// Generations between parameter-diversity snapshots (first layers of the population; 0 = none).
+    pub diversity_every: u64,
     /// Seconds a worker may take for one task before it goes to another worker.
     pub task_timeout_s: f64,
     /// Learner device: "auto" (CUDA if present), "cpu" or "cuda".
@@ -169,6 +171,7 @@ impl Config {
             eval_episodes: 0,
             checkpoint_every: 10,
             task_timeout_s: 300.0,
+            diversity_every: 50,
             device: "auto".into(),
         };
         let esac = Config {

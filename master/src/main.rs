@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use aerl_master::config::{Config, PRESETS};
-use aerl_master::cluster::Cluster;
+use aerl_master::cluster::{self, Cluster};
 use aerl_master::evaluator::InProcess;
 use aerl_master::local_workers::{self, LocalWorkers};
 use aerl_worker::session::{self, Role};
@@ -31,6 +31,64 @@ enum Command {
     Resume(ResumeArgs),
     /// Deterministic returns of a saved policy (a run's final_policy.safetensors or best_policy.safetensors).
     Eval(EvalArgs),
+    /// Run presets x tasks x seeds (the paper's grid) into one directory, one run after another on
+    /// one set of workers; run it again to continue an interrupted grid.
+    Grid(GridArgs),
+    /// Figures of runs as PNG and SVG: return against env steps and wall time (mean, min-max band
+    /// over seeds), the population's best/mean/worst, N_RL, RL_Flag, lambda, alpha.
+    Plot(PlotArgs),
+    /// The paper's Table 2 (final return, min/max/mean over seeds) and Table 3 (wall time, env
+    /// steps, SAC updates, ratio to esac) of runs, as Markdown on stdout and CSV files.
+    Report(ReportArgs),
+}
+
+#[derive(clap::Args)]
+struct GridArgs {
+    /// The grid's directory: one run directory per cell, PRESET-ENV-sSEED.
+    out: PathBuf,
+    /// Presets, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "aesac,esac")]
+    presets: Vec<String>,
+    /// Environments, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "HalfCheetah-v5")]
+    envs: Vec<String>,
+    /// Seeds, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+    seeds: Vec<u64>,
+    /// Generations of every run (default: the preset's or the config file's).
+    #[arg(long)]
+    generations: Option<u64>,
+    /// Override one setting in every run (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    #[command(flatten)]
+    workers: WorkerArgs,
+    /// Directory of the MJCF assets (default: $AERL_ASSETS).
+    #[arg(long)]
+    assets: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct PlotArgs {
+    /// Run directories, or directories holding runs (searched recursively).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Where the figures go (default: plots/ in the first directory given).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also the parameter-diversity figure of each run: t-SNE of its first-layer snapshots.
+    #[arg(long)]
+    diversity: bool,
+}
+
+#[derive(clap::Args)]
+struct ReportArgs {
+    /// Run directories, or directories holding runs (searched recursively).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Where table2.csv, table3.csv and report.md go (default: the first directory given).
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -114,30 +172,89 @@ struct TrainArgs {
 }
 
 fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
-    let mut cfg = match (&args.config, &args.preset) {
+    resolve_settings(&args.config, &args.preset, &args.env, args.seed, args.generations, &args.overrides)
+}
+
+/// Settings in order: the preset's defaults (or the config file's), the flags, each --set.
+fn resolve_settings(
+    config: &Option<PathBuf>,
+    preset: &Option<String>,
+    env: &Option<String>,
+    seed: Option<u64>,
+    generations: Option<u64>,
+    overrides: &[String],
+) -> anyhow::Result<Config> {
+    let mut cfg = match (config, preset) {
         (Some(path), _) => Config::from_file(path)?,
         (None, Some(p)) => Config::preset(p)?,
         (None, None) => Config::preset("aesac")?,
     };
-    if let (Some(_), Some(p)) = (&args.config, &args.preset) {
+    if let (Some(_), Some(p)) = (config, preset) {
         if *p != cfg.preset {
             anyhow::bail!("--preset {p} contradicts preset = {:?} in the config file; give one of them", cfg.preset);
         }
     }
-    if let Some(e) = &args.env {
+    if let Some(e) = env {
         cfg.env = e.clone();
     }
-    if let Some(s) = args.seed {
+    if let Some(s) = seed {
         cfg.seed = s;
     }
-    if let Some(g) = args.generations {
+    if let Some(g) = generations {
         cfg.generations = g;
     }
-    for o in &args.overrides {
+    for o in overrides {
         cfg.set(o)?;
     }
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// Runs every preset x task x seed into `out/PRESET-ENV-sSEED`, one after another on one Zenoh
+/// session and one set of workers; finished runs are skipped, interrupted ones resumed.
+fn grid(args: GridArgs) -> anyhow::Result<()> {
+    let assets = assets_dir(&args.assets)?;
+    let mut plan = Vec::new();
+    for preset in &args.presets {
+        for env in &args.envs {
+            for &seed in &args.seeds {
+                let cfg = resolve_settings(&None, &Some(preset.clone()), &Some(env.clone()), Some(seed), args.generations, &args.overrides)
+                    .with_context(|| format!("grid cell {preset} x {env} x seed {seed}"))?;
+                plan.push(cfg);
+            }
+        }
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let (session, _workers) = start_session(&args.workers, &assets, &args.out.join("workers"))?;
+    aerl_worker::signals::install()?;
+    let total = plan.len();
+    for (k, cfg) in plan.into_iter().enumerate() {
+        let dir = args.out.join(format!("{}-{}-s{}", cfg.preset, cfg.env, cfg.seed));
+        let rows = std::fs::read_to_string(dir.join("metrics.jsonl")).map_or(0, |t| t.lines().count() as u64);
+        let label = format!("[{}/{total}] {} {} seed {}", k + 1, cfg.preset, cfg.env, cfg.seed);
+        let generations = cfg.generations;
+        let mut trainer = if rows >= generations {
+            eprintln!("aerl grid: {label}: done already");
+            continue;
+        } else if let Some(ckpt) = aerl_master::checkpoint::list(&dir).first().cloned() {
+            let (on_disk, hash) = aerl_master::trainer::run_config(&dir)?;
+            let state = aerl_master::checkpoint::read(&ckpt, hash)?;
+            eprintln!("aerl grid: {label}: resuming from {}", ckpt.display());
+            Trainer::resume(evaluator(&session, &on_disk)?, &dir, state, &ckpt)?
+        } else {
+            anyhow::ensure!(rows == 0, "{} holds {rows} generations but no checkpoint; remove it to run the cell again", dir.display());
+            eprintln!("aerl grid: {label} -> {}", dir.display());
+            let ev = evaluator(&session, &cfg)?;
+            Trainer::new(cfg, ev, Some(&dir))?
+        };
+        let from = trainer.generation();
+        if !trainer.run(progress(generations, from))? {
+            eprintln!("aerl grid: stopped by signal after a checkpoint; run the same command again to continue");
+            return Ok(());
+        }
+    }
+    eprintln!("aerl grid: all {total} runs done; tables: aerl report {0}; figures: aerl plot {0}", args.out.display());
+    Ok(())
 }
 
 fn assets_dir(given: &Option<PathBuf>) -> anyhow::Result<PathBuf> {
@@ -182,10 +299,61 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn progress(generations: u64) -> impl FnMut(&Row) {
+fn plot(args: PlotArgs) -> anyhow::Result<()> {
+    let runs = aerl_master::report::find_runs(&args.runs)?;
+    let out = args.out.unwrap_or_else(|| args.runs[0].join("plots"));
+    let mut files = aerl_master::plot::plot(&runs, &out)?;
+    if args.diversity {
+        files.extend(aerl_master::plot::diversity(&runs, &out)?);
+    }
+    for f in files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
+fn report(args: ReportArgs) -> anyhow::Result<()> {
+    use aerl_master::report;
+    let runs: Vec<report::RunSummary> = report::find_runs(&args.runs)?.iter().map(|d| report::summarize(d)).collect::<anyhow::Result<_>>()?;
+    let (md, t2, t3) = report::tables(&report::cells(&runs));
+    let out = args.out.unwrap_or_else(|| args.runs[0].clone());
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    for (name, text) in [("report.md", &md), ("table2.csv", &t2), ("table3.csv", &t3)] {
+        std::fs::write(out.join(name), text).with_context(|| format!("cannot write {}", out.join(name).display()))?;
+    }
+    print!("{md}");
+    eprintln!("aerl report: {} runs; report.md, table2.csv, table3.csv in {}", runs.len(), out.display());
+    Ok(())
+}
+
+/// Progress: a bar with rate and ETA on a terminal, a plain line per generation otherwise.
+fn progress(generations: u64, from: u64) -> impl FnMut(&Row) {
+    use std::io::IsTerminal;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(generations).with_position(from);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] gen {pos}/{len}  {per_sec}  ETA {eta}  {msg}")
+                .expect("a valid template")
+                .progress_chars("=> "),
+        );
+        b.reset_eta();
+        b
+    });
+    let started = std::time::Instant::now();
     move |r: &Row| {
+        if let Some(b) = &bar {
+            b.set_position(r.generation + 1);
+            b.set_message(format!("best {:.1}  mean {:.1}  N_RL {}  steps {}  updates {}", r.best_fitness, r.mean_fitness, r.n_rl, r.env_steps, r.sac_updates));
+            if r.generation + 1 >= generations {
+                b.finish();
+            }
+            return;
+        }
+        let done = r.generation + 1 - from;
+        let rate = done as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        let eta = (generations - r.generation - 1) as f64 / rate.max(1e-9);
         eprintln!(
-            "gen {:>5}/{generations}  steps {:>9}  updates {:>8}  best {:>9.1}  mean {:>9.1}  N_RL {}  RL_Flag {}  sac {}  lambda {:.4}  alpha {:.3}  {:.0}s",
+            "gen {:>5}/{generations}  steps {:>9}  updates {:>8}  best {:>9.1}  mean {:>9.1}  N_RL {}  RL_Flag {}  sac {}  lambda {:.4}  alpha {:.3}  {:.0}s  {rate:.3} gen/s  ETA {eta:.0}s",
             r.generation + 1,
             r.env_steps,
             r.sac_updates,
@@ -196,8 +364,8 @@ fn progress(generations: u64) -> impl FnMut(&Row) {
             if r.sac_phase { "y" } else { "n" },
             r.lambda,
             r.alpha,
-            r.wall_time_s
-        )
+            r.wall_time_s,
+        );
     }
 }
 
@@ -238,18 +406,20 @@ fn resume(args: ResumeArgs) -> anyhow::Result<()> {
             });
         }
     };
-    let (evaluator, _workers) = start_workers(&args.workers, &cfg, &assets_dir(&args.assets)?, &args.run_dir)?;
+    let (session, _workers) = start_session(&args.workers, &assets_dir(&args.assets)?, &args.run_dir.join("workers"))?;
+    let evaluator = evaluator(&session, &cfg)?;
     let mut trainer = Trainer::resume(evaluator, &args.run_dir, state, &chosen)?;
     aerl_worker::signals::install()?;
     eprintln!("aerl resume: {} from generation {} -> {}", args.run_dir.display(), trainer.generation(), cfg.generations);
-    let done = trainer.run(progress(cfg.generations))?;
+    let done = trainer.run(progress(cfg.generations, trainer.generation()))?;
     finish(done, &args.run_dir);
     Ok(())
 }
 
-/// The learner's Zenoh session and, unless told otherwise, local workers connected to it.
-/// (The workers are dropped, and stopped, before the session: declare them after the trainer.)
-fn start_workers(w: &WorkerArgs, cfg: &Config, assets: &std::path::Path, run_dir: &std::path::Path) -> anyhow::Result<(Cluster, Option<LocalWorkers>)> {
+/// The learner's Zenoh session and, unless told otherwise, local workers connected to it
+/// (their logs in `log_dir`). Declare the workers after whatever uses the session, so that they
+/// stop first.
+fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::path::Path) -> anyhow::Result<(zenoh::Session, Option<LocalWorkers>)> {
     let remote = w.zenoh_config.is_some() || !w.listen.is_empty();
     let local = w.local_workers.unwrap_or(if remote { 0 } else { local_workers::fitting() });
     anyhow::ensure!(
@@ -261,19 +431,17 @@ fn start_workers(w: &WorkerArgs, cfg: &Config, assets: &std::path::Path, run_dir
         // Loopback for the local workers, any free port.
         listen.push("tcp/127.0.0.1:0".into());
     }
-    let zenoh = session::config(w.zenoh_config.as_deref(), Role::Router, &[], &listen)?;
-    let timeout = std::time::Duration::from_secs_f64(cfg.task_timeout_s);
-    let cluster = Cluster::new(zenoh, cfg.task()?, cfg.layout()?, timeout)?;
-    let locators = cluster.locators();
+    let session = cluster::open(session::config(w.zenoh_config.as_deref(), Role::Router, &[], &listen)?)?;
+    let locators = cluster::locators(&session);
     if remote {
         eprintln!("aerl: workers may connect to {}", locators.join(", "));
     }
     if local == 0 {
-        return Ok((cluster, None));
+        return Ok((session, None));
     }
     let endpoint = locators
         .iter()
-        .find(|l| l.starts_with("tcp/127.") || l.starts_with("tcp/"))
+        .find(|l| l.starts_with("tcp/"))
         .with_context(|| format!("local workers need a tcp/ endpoint on the learner; it listens on {locators:?}"))?
         .clone();
     // Torch's threads get the cores the workers leave.
@@ -283,9 +451,14 @@ fn start_workers(w: &WorkerArgs, cfg: &Config, assets: &std::path::Path, run_dir
     if w.worker_step_sleep_us > 0 {
         extra.extend(["--step-sleep-us".to_string(), w.worker_step_sleep_us.to_string()]);
     }
-    let workers = LocalWorkers::spawn(local, &endpoint, assets, &run_dir.join("workers"), &extra)?;
-    eprintln!("aerl: {local} local worker(s) on {endpoint} (logs in {})", run_dir.join("workers").display());
-    Ok((cluster, Some(workers)))
+    let workers = LocalWorkers::spawn(local, &endpoint, assets, log_dir, &extra)?;
+    eprintln!("aerl: {local} local worker(s) on {endpoint} (logs in {})", log_dir.display());
+    Ok((session, Some(workers)))
+}
+
+/// The Zenoh evaluator of one run of `cfg` on `session`.
+fn evaluator(session: &zenoh::Session, cfg: &Config) -> anyhow::Result<Cluster> {
+    Cluster::on_session(session, cfg.task()?, cfg.layout()?, std::time::Duration::from_secs_f64(cfg.task_timeout_s))
 }
 
 fn train(args: TrainArgs) -> anyhow::Result<()> {
@@ -303,12 +476,13 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         );
     }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
-    let (evaluator, _workers) = start_workers(&args.workers, &cfg, &assets, &run_dir)?;
+    let (session, _workers) = start_session(&args.workers, &assets, &run_dir.join("workers"))?;
+    let evaluator = evaluator(&session, &cfg)?;
     let generations = cfg.generations;
     eprintln!("aerl train: {} on {} (seed {}), {generations} generations -> {}", cfg.preset, cfg.env, cfg.seed, run_dir.display());
     let mut trainer = Trainer::new(cfg, evaluator, Some(&run_dir))?;
     aerl_worker::signals::install()?;
-    let done = trainer.run(progress(generations))?;
+    let done = trainer.run(progress(generations, 0))?;
     finish(done, &run_dir);
     Ok(())
 }
@@ -320,6 +494,9 @@ fn main() -> ExitCode {
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
         Command::Resume(args) => resume(args),
+        Command::Plot(args) => plot(args),
+        Command::Grid(args) => grid(args),
+        Command::Report(args) => report(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -13,8 +13,6 @@
 //! The `sac` preset skips the population (exploration, updates, evaluation of the actor); the
 //! `es` preset skips SAC.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -28,6 +26,7 @@ use tch::Device;
 
 use crate::adaptive::Adaptive;
 use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
+use crate::metrics::Metrics;
 use crate::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
 use crate::evaluator::{Batch, EvalTask, Evaluator};
 use crate::population::{Composition, crossover, mirrored, ranks};
@@ -171,13 +170,13 @@ pub struct Trainer<E: Evaluator> {
     /// The best individual of the latest generation.
     last_best: Vec<f32>,
     started: Instant,
-    metrics: Option<BufWriter<File>>,
+    metrics: Option<Metrics>,
     run_dir: Option<PathBuf>,
 }
 
 impl<E: Evaluator> Trainer<E> {
     /// A trainer for `cfg` (validated here) on `evaluator`; with `run_dir` it writes the resolved
-    /// config, `metrics.jsonl` and the policies there.
+    /// config, the metrics (see [`crate::metrics`]) and the policies there.
     pub fn new(cfg: Config, evaluator: E, run_dir: Option<&Path>) -> anyhow::Result<Self> {
         cfg.validate()?;
         let layout = cfg.layout()?;
@@ -213,7 +212,7 @@ impl<E: Evaluator> Trainer<E> {
             Some(dir) => {
                 std::fs::create_dir_all(dir).with_context(|| format!("cannot create run directory {}", dir.display()))?;
                 std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-                Some(BufWriter::new(File::create(dir.join("metrics.jsonl"))?))
+                Some(Metrics::new(dir)?)
             }
             None => None,
         };
@@ -254,23 +253,7 @@ impl<E: Evaluator> Trainer<E> {
         let mut t = Trainer::new(cfg, evaluator, None)?;
         t.restore(state)?;
         // Keep the rows of the generations the checkpoint holds; later rows are recomputed.
-        let path = run_dir.join("metrics.jsonl");
-        let text = std::fs::read_to_string(&path).unwrap_or_default();
-        let kept: Vec<&str> = text.lines().take(t.generation as usize).collect();
-        anyhow::ensure!(
-            kept.len() as u64 == t.generation,
-            "{} holds {} rows but {} is at generation {}",
-            path.display(),
-            kept.len(),
-            checkpoint.display(),
-            t.generation
-        );
-        let mut body = kept.join("\n");
-        if !body.is_empty() {
-            body.push('\n');
-        }
-        std::fs::write(&path, body)?;
-        t.metrics = Some(BufWriter::new(std::fs::OpenOptions::new().append(true).open(&path)?));
+        t.metrics = Some(Metrics::resume(run_dir, t.generation).with_context(|| format!("resuming from {}", checkpoint.display()))?);
         t.run_dir = Some(run_dir.to_path_buf());
         Ok(t)
     }
@@ -393,9 +376,7 @@ impl<E: Evaluator> Trainer<E> {
         row.lambda = lambda;
         row.wall_time_s = self.started.elapsed().as_secs_f64();
         if let Some(m) = self.metrics.as_mut() {
-            serde_json::to_writer(&mut *m, &row)?;
-            m.write_all(b"\n")?;
-            m.flush()?;
+            m.write(&row)?;
         }
         self.generation += 1;
         Ok(row)
@@ -491,6 +472,15 @@ impl<E: Evaluator> Trainer<E> {
             noise.perturb(&tasks[i].blob, tasks[i].noise_seed, tasks[i].sign * lambda, &mut theta);
             theta
         };
+        let every = self.cfg.diversity_every;
+        if let (Some(dir), true) = (&self.run_dir, every > 0 && self.generation % every == 0) {
+            let fc1 = self.layout.fc1();
+            let kinds: Vec<Kind> = (0..tasks.len())
+                .map(|i| if i < comp.rl { Kind::Rl } else if i < comp.rl + comp.crossover { Kind::Crossover } else { Kind::Es })
+                .collect();
+            let rows: Vec<Vec<f32>> = (0..tasks.len()).map(|i| exact(i)[fc1.offset..fc1.bias_offset()].to_vec()).collect();
+            crate::diversity::write(dir, self.generation, &kinds, &rows)?;
+        }
         let mut order: Vec<usize> = (0..fitness.len()).collect();
         order.sort_by_key(|&i| rank[i]);
         let best_i = order[0];

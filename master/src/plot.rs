@@ -1,0 +1,292 @@
+//! `aerl plot`: figures of run directories, as PNG and SVG.
+//!
+//! - `return_vs_steps`, `return_vs_time`: the best individual's return against environment steps
+//!   and against wall time, mean over the seeds of each task and preset with a min-max band
+//!   (paper Fig. 3);
+//! - `population`: the population's best, mean and worst fitness per generation (Fig. 6);
+//! - `adaptive`: `N_RL`, `RL_Flag`, lambda and alpha per generation.
+//!
+//! Curves of several seeds are put on one grid (100 points up to the shortest seed's end) by
+//! linear interpolation before the mean, min and max are taken.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::config::Config;
+use crate::report::{field, read_rows};
+
+/// One curve with its band.
+struct Series {
+    label: String,
+    x: Vec<f64>,
+    mean: Vec<f64>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+}
+
+/// A panel: title, axis labels, curves.
+struct Panel {
+    title: String,
+    x_label: String,
+    y_label: String,
+    series: Vec<Series>,
+}
+
+/// The font every figure uses: `$AERL_FONT`, or DejaVu Sans where Debian puts it.
+fn load_font() -> anyhow::Result<()> {
+    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| {
+        let candidates: Vec<PathBuf> = std::env::var_os("AERL_FONT")
+            .map(PathBuf::from)
+            .into_iter()
+            .chain(["/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf", "/usr/share/fonts/TTF/DejaVuSans.ttf"].map(PathBuf::from))
+            .collect();
+        let path = candidates.iter().find(|p| p.is_file()).ok_or_else(|| {
+            "no TrueType font for the figures: install DejaVu (Debian: apt-get install fonts-dejavu-core) or set AERL_FONT=FILE.ttf".to_string()
+        })?;
+        let bytes: &'static [u8] = Box::leak(std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?.into_boxed_slice());
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).map_err(|_| format!("{} is not a usable font", path.display()))
+    })
+    .clone()
+    .map_err(anyhow::Error::msg)
+}
+
+/// Piecewise-linear interpolation of `(xs, ys)` (xs ascending) at `x`.
+fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
+    match xs.iter().position(|&v| v >= x) {
+        None => *ys.last().unwrap(),
+        Some(0) => ys[0],
+        Some(i) => {
+            let (x0, x1, y0, y1) = (xs[i - 1], xs[i], ys[i - 1], ys[i]);
+            if x1 == x0 { y1 } else { y0 + (y1 - y0) * (x - x0) / (x1 - x0) }
+        }
+    }
+}
+
+/// Mean and min-max over curves `(xs, ys)`, on a grid of 100 points up to the shortest end.
+fn band(label: String, curves: &[(Vec<f64>, Vec<f64>)]) -> Series {
+    let end = curves.iter().map(|(x, _)| *x.last().unwrap()).fold(f64::INFINITY, f64::min);
+    let start = curves.iter().map(|(x, _)| x[0]).fold(f64::NEG_INFINITY, f64::max).min(end);
+    let grid: Vec<f64> = (0..100).map(|i| start + (end - start) * i as f64 / 99.0).collect();
+    let at: Vec<Vec<f64>> = grid.iter().map(|&g| curves.iter().map(|(x, y)| interpolate(x, y, g)).collect()).collect();
+    Series {
+        label,
+        mean: at.iter().map(|v| v.iter().sum::<f64>() / v.len() as f64).collect(),
+        lo: at.iter().map(|v| v.iter().cloned().fold(f64::INFINITY, f64::min)).collect(),
+        hi: at.iter().map(|v| v.iter().cloned().fold(f64::NEG_INFINITY, f64::max)).collect(),
+        x: grid,
+    }
+}
+
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing failed: {e:?}");
+    let all = |f: fn(&Series) -> &Vec<f64>| p.series.iter().flat_map(move |s| f(s).iter().cloned()).filter(|v| v.is_finite());
+    let (x0, x1) = (all(|s| &s.x).fold(f64::INFINITY, f64::min), all(|s| &s.x).fold(f64::NEG_INFINITY, f64::max));
+    let (y0, y1) = (all(|s| &s.lo).fold(f64::INFINITY, f64::min), all(|s| &s.hi).fold(f64::NEG_INFINITY, f64::max));
+    anyhow::ensure!(x0.is_finite() && y0.is_finite(), "nothing to draw in {:?}", p.title);
+    let pad = ((y1 - y0) * 0.05).max(1e-9);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, ("sans-serif", 18))
+        .margin(8)
+        .x_label_area_size(36)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1.max(x0 + 1e-9), (y0 - pad)..(y1 + pad))
+        .map_err(err)?;
+    chart.configure_mesh().x_desc(p.x_label.as_str()).y_desc(p.y_label.as_str()).label_style(("sans-serif", 12)).draw().map_err(err)?;
+    for (i, s) in p.series.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        if s.lo != s.hi {
+            let ring: Vec<(f64, f64)> = s.x.iter().cloned().zip(s.hi.iter().cloned()).chain(s.x.iter().cloned().zip(s.lo.iter().cloned()).rev()).collect();
+            chart.draw_series(std::iter::once(Polygon::new(ring, color.mix(0.2).filled()))).map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(s.x.iter().cloned().zip(s.mean.iter().cloned()), color.stroke_width(2)))
+            .map_err(err)?
+            .label(s.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 12))
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(err)?;
+    Ok(())
+}
+
+/// Draws `panels` stacked in a grid of `cols` columns, as `out.png` and `out.svg`.
+fn figure(out: &Path, panels: &[Panel], cols: usize) -> anyhow::Result<()> {
+    let rows = panels.len().div_ceil(cols);
+    let size = (640 * cols as u32, 420 * rows as u32);
+    fn render<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, panels: &[Panel], rows: usize, cols: usize) -> anyhow::Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("drawing failed: {e:?}"))?;
+        for (area, p) in root.split_evenly((rows, cols)).iter().zip(panels) {
+            draw_panel(area, p)?;
+        }
+        root.present().map_err(|e| anyhow::anyhow!("cannot write the figure: {e:?}"))
+    }
+    let png = out.with_extension("png");
+    render(BitMapBackend::new(&png, size).into_drawing_area(), panels, rows, cols).with_context(|| format!("{}", png.display()))?;
+    let svg = out.with_extension("svg");
+    render(SVGBackend::new(&svg, size).into_drawing_area(), panels, rows, cols).with_context(|| format!("{}", svg.display()))?;
+    Ok(())
+}
+
+/// One run's curves of the fields it needs.
+struct RunCurves {
+    env: String,
+    preset: String,
+    rows: Vec<serde_json::Map<String, serde_json::Value>>,
+}
+
+impl RunCurves {
+    fn column(&self, key: &str) -> anyhow::Result<Vec<f64>> {
+        self.rows.iter().map(|r| field(r, key)).collect()
+    }
+}
+
+/// Writes every figure of `runs` into `out_dir`; returns the files written.
+pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    load_font()?;
+    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let mut groups: BTreeMap<(String, String), Vec<RunCurves>> = BTreeMap::new();
+    for dir in runs {
+        let cfg = Config::from_file(&dir.join("config.toml"))?;
+        let rows = read_rows(dir)?;
+        anyhow::ensure!(!rows.is_empty(), "{} has no metrics rows yet", dir.display());
+        groups.entry((cfg.env.clone(), cfg.preset.clone())).or_default().push(RunCurves { env: cfg.env, preset: cfg.preset, rows });
+    }
+    let label = |rs: &[RunCurves]| format!("{} {} ({} seed{})", rs[0].preset, rs[0].env, rs.len(), if rs.len() == 1 { "" } else { "s" });
+    let curves = |rs: &[RunCurves], x: &str, y: &str| -> anyhow::Result<Vec<(Vec<f64>, Vec<f64>)>> {
+        rs.iter().map(|r| Ok((r.column(x)?, r.column(y)?))).collect()
+    };
+    let envs: Vec<String> = {
+        let mut e: Vec<String> = groups.keys().map(|(e, _)| e.clone()).collect();
+        e.dedup();
+        e
+    };
+    let mut written = Vec::new();
+    for (name, x, x_label) in [("return_vs_steps", "env_steps", "environment steps"), ("return_vs_time", "wall_time_s", "wall time (s)")] {
+        let mut panels = Vec::new();
+        for env in &envs {
+            let mut series = Vec::new();
+            for ((e, _), rs) in &groups {
+                if e == env {
+                    series.push(band(label(rs), &curves(rs, x, "best_fitness")?));
+                }
+            }
+            panels.push(Panel { title: format!("{env}: best return"), x_label: x_label.into(), y_label: "return".into(), series });
+        }
+        let out = out_dir.join(name);
+        figure(&out, &panels, 1)?;
+        written.extend([out.with_extension("png"), out.with_extension("svg")]);
+    }
+    // Per generation: the population (Fig. 6) and the adaptive quantities.
+    let per_gen = |rs: &[RunCurves], y: &str, label: String| -> anyhow::Result<Series> { Ok(band(label, &curves(rs, "generation", y)?)) };
+    let mut population = Vec::new();
+    let mut adaptive = Vec::new();
+    for rs in groups.values() {
+        let title = label(rs);
+        population.push(Panel {
+            title: format!("{title}: population"),
+            x_label: "generation".into(),
+            y_label: "fitness".into(),
+            series: vec![per_gen(rs, "best_fitness", "best".into())?, per_gen(rs, "mean_fitness", "mean".into())?, per_gen(rs, "worst_fitness", "worst".into())?],
+        });
+        for (key, name) in [("n_rl", "N_RL"), ("rl_flag", "RL_Flag"), ("lambda", "lambda"), ("alpha", "alpha")] {
+            adaptive.push(Panel { title: format!("{title}: {name}"), x_label: "generation".into(), y_label: name.into(), series: vec![per_gen(rs, key, name.into())?] });
+        }
+    }
+    for (name, panels, cols) in [("population", population, 1), ("adaptive", adaptive, 2)] {
+        let out = out_dir.join(name);
+        figure(&out, &panels, cols)?;
+        written.extend([out.with_extension("png"), out.with_extension("svg")]);
+    }
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bands_interpolate_onto_one_grid() {
+        let s = band("x".into(), &[(vec![0.0, 10.0], vec![0.0, 10.0]), (vec![0.0, 5.0, 20.0], vec![2.0, 2.0, 2.0])]);
+        assert_eq!(s.x.len(), 100);
+        assert_eq!((s.x[0], s.x[99]), (0.0, 10.0));
+        assert_eq!((s.lo[0], s.hi[0], s.mean[0]), (0.0, 2.0, 1.0));
+        assert_eq!((s.lo[99], s.hi[99], s.mean[99]), (2.0, 10.0, 6.0));
+        assert_eq!(interpolate(&[0.0, 2.0], &[0.0, 4.0], 1.0), 2.0);
+    }
+}
+
+/// Parameter diversity (paper Fig. 7, 8): the t-SNE embedding of every first-layer snapshot of
+/// each run, coloured by kind of individual, as `diversity-RUN.png` and `.svg` in `out_dir`.
+pub fn diversity(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    load_font()?;
+    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let mut written = Vec::new();
+    for dir in runs {
+        let mut snaps = crate::diversity::read(dir)?;
+        anyhow::ensure!(snaps.len() >= 2, "{} has no diversity snapshots (they are written every diversity_every generations)", dir.display());
+        // t-SNE is O(n^2): keep at most 1,500 points, evenly.
+        if snaps.len() > 1500 {
+            let step = snaps.len() as f64 / 1500.0;
+            snaps = (0..1500).map(|k| snaps[(k as f64 * step) as usize].clone()).collect();
+        }
+        let x: Vec<Vec<f32>> = snaps.iter().map(|s| s.fc1.clone()).collect();
+        let y = crate::tsne::tsne(&x, 30.0, 750, 0);
+        let name = dir.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned());
+        let out = out_dir.join(format!("diversity-{name}"));
+        let title = format!("{name}: t-SNE of first-layer parameters, generations {}-{}", snaps[0].generation, snaps.last().unwrap().generation);
+        fn render<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, snaps: &[crate::diversity::Snapshot], y: &[[f64; 2]]) -> anyhow::Result<()>
+        where
+            DB::ErrorType: 'static,
+        {
+            let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing failed: {e:?}");
+            root.fill(&WHITE).map_err(err)?;
+            let (x0, x1) = (y.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min), y.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max));
+            let (y0, y1) = (y.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min), y.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max));
+            let mut chart = ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 16))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(40)
+                .build_cartesian_2d(x0..x1.max(x0 + 1e-9), y0..y1.max(y0 + 1e-9))
+                .map_err(err)?;
+            chart.configure_mesh().label_style(("sans-serif", 11)).draw().map_err(err)?;
+            for (i, kind) in ["es", "crossover", "rl"].into_iter().enumerate() {
+                let color = Palette99::pick(i).to_rgba();
+                let pts: Vec<(f64, f64)> = snaps.iter().zip(y).filter(|(s, _)| s.kind == kind).map(|(_, p)| (p[0], p[1])).collect();
+                if pts.is_empty() {
+                    continue;
+                }
+                chart
+                    .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, color.filled())))
+                    .map_err(err)?
+                    .label(kind)
+                    .legend(move |(x, y)| Circle::new((x + 6, y), 4, color.filled()));
+            }
+            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(err)?;
+            root.present().map_err(|e| anyhow::anyhow!("cannot write the figure: {e:?}"))
+        }
+        let png = out.with_extension("png");
+        render(BitMapBackend::new(&png, (800, 640)).into_drawing_area(), &title, &snaps, &y).with_context(|| format!("{}", png.display()))?;
+        let svg = out.with_extension("svg");
+        render(SVGBackend::new(&svg, (800, 640)).into_drawing_area(), &title, &snaps, &y).with_context(|| format!("{}", svg.display()))?;
+        written.extend([png, svg]);
+    }
+    Ok(written)
+}
