@@ -2,7 +2,7 @@
 # Coordination benchmark of the distributed runtime, on this machine:
 #   1. worker utilisation with 1, 8, 32 and 64 worker processes on a sleeping environment
 #      (Swimmer-v5, every episode 1,000 steps, each step slowed by --sleep-us), preset `es`
-#      with N_ALL = max(10, workers): busy seconds the workers report / (slots x wall time);
+#      with N_ALL = the smallest whole number of rounds of the workers >= 10: busy seconds the workers report / (slots x wall time);
 #   2. learner overhead per generation (seconds from a generation's last result to the next
 #      generation's first tasks) at N_ALL = 10 with the paper's 256x256 network;
 #   3. bytes on the wire per generation against shipping every individual's parameters.
@@ -44,7 +44,8 @@ PY
 
 echo "== utilisation: es on Swimmer-v5 (1,000-step episodes), ${sleep_us} us sleep per step, hidden 16"
 for w in $workers; do
-    n=$(( w > 10 ? w : 10 )); n=$(( (n + 1) / 2 * 2 ))
+    # A whole number of rounds of w tasks, at least 10 tasks (even: mirrored pairs).
+    n=$(( (10 + w - 1) / w * w )); n=$(( (n + 1) / 2 * 2 ))
     "$aerl" train --preset es --env Swimmer-v5 --generations "$gens" --set n_all=$n --set hidden=16 \
         --set checkpoint_every=0 --local-workers "$w" --worker-step-sleep-us "$sleep_us" --run-dir "$out/u$w" 2>/dev/null
     summary "$out/u$w" "$w worker process(es)" "$n"
@@ -56,13 +57,14 @@ for preset in es aesac; do
         --local-workers 1 --run-dir "$out/o-$preset" 2>/dev/null
     summary "$out/o-$preset" "$preset, HalfCheetah-v5" 10
 done
-"$AERL_PYTHON" - "$out/o-aesac" <<'PY'
+"$AERL_PYTHON" - "$out/o-es" "$out/o-aesac" <<'PY'
 import json, sys
-rows = [json.loads(l) for l in open(f"{sys.argv[1]}/metrics.jsonl")]
 obs, act, h = 17, 6, 256
 individual = (obs + 1) * h + (h + 1) * h + (h + 1) * act
 naive = 10 * individual * 4          # every individual's parameters, f32, once per generation
-sent = (rows[-1]["bytes_out"] - rows[0]["bytes_out"]) / (len(rows) - 1)
-print(f"bytes out per generation (aesac, HalfCheetah-v5, 1 worker): {sent / 1e3:.1f} kB; "
-      f"shipping every individual: {naive / 1e3:.1f} kB; ratio {naive / sent:.1f}x fewer")
+for run in sys.argv[1:]:
+    rows = [json.loads(l) for l in open(f"{run}/metrics.jsonl")]
+    sent = (rows[-1]["bytes_out"] - rows[0]["bytes_out"]) / (len(rows) - 1)
+    print(f"bytes out per generation ({run.rsplit('-', 1)[-1]}, HalfCheetah-v5, 1 worker): {sent / 1e3:.1f} kB; "
+          f"shipping every individual: {naive / 1e3:.1f} kB; {naive / sent:.1f}x fewer")
 PY

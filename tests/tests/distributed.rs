@@ -221,9 +221,19 @@ fn bad_messages_from_another_client_change_nothing() {
             worker: worker_id.clone(),
             outcome: Outcome::Done { fitness, steps: 10, terminated: false, transitions, seconds: 0.5 },
         };
-        // Garbage, and garbage to the worker.
+        // Garbage, and to the worker: garbage, a task of another protocol version, a task of
+        // another task set (it refuses them; the refusal is a result for a task this run never
+        // issued).
         put(&result_key, (0..200u32).map(|i| (i * 37 + rounds) as u8).collect());
-        put(&format!("aerl/{run_id}/task/{worker_id}"), vec![0xff; 64]);
+        let task_key = format!("aerl/{run_id}/task/{worker_id}");
+        put(&task_key, vec![0xff; 64]);
+        if rounds == 1 {
+            let mut foreign = tasks[0].2.clone();
+            foreign.id = u64::MAX / 3;
+            put(&task_key, aerl_proto::codec::encode(&(aerl_proto::PROTOCOL_VERSION + 1, &run_id, &foreign)).unwrap());
+            foreign.task_set ^= 1;
+            put(&task_key, messages::encode(&run_id, &foreign).unwrap());
+        }
         // Another protocol version; another run; an unknown task; a finished task; oversized.
         put(&result_key, aerl_proto::codec::encode(&(aerl_proto::PROTOCOL_VERSION + 1, &run_id, &done(0, 1.0, None))).unwrap());
         put(&result_key, messages::encode("rother", &done(tasks[0].2.id, 1e9, None)).unwrap());
@@ -267,4 +277,6 @@ fn bad_messages_from_another_client_change_nothing() {
     assert!(said.contains("rejected"), "no log line for the rejected messages");
     let worker_said = std::fs::read_to_string(dir.join("worker.log")).unwrap();
     assert!(worker_said.contains("dropping a bad task message"), "the worker did not log the bad task:\n{worker_said}");
+    assert!(worker_said.contains("refusing a task: protocol version"), "the worker did not refuse another version:\n{worker_said}");
+    assert!(worker_said.contains("refusing task: task set"), "the worker did not refuse another task set:\n{worker_said}");
 }
