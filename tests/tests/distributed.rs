@@ -280,3 +280,29 @@ fn bad_messages_from_another_client_change_nothing() {
     assert!(worker_said.contains("refusing a task: protocol version"), "the worker did not refuse another version:\n{worker_said}");
     assert!(worker_said.contains("refusing task: task set"), "the worker did not refuse another task set:\n{worker_said}");
 }
+
+#[test]
+fn a_stalled_worker_times_out_and_its_task_is_reissued() {
+    let dir = scratch("stall");
+    let cfg = config(&dir, "es", "Hopper-v5", 6, "task_timeout_s = 2.0\n");
+    let reference = run_local(&dir, &cfg, "undisturbed", 1);
+    let port = free_port();
+    let run = dir.join("stalled");
+    let log = run.with_extension("log");
+    let child = learner(&cfg, &run, &["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}")]);
+    let mut a = worker(port, 3000, &dir.join("a.log"));
+    let mut b = worker(port, 3000, &dir.join("b.log"));
+    assert!(wait_for(Duration::from_secs(60), || metrics(&run).len() >= 1), "no progress");
+    // SIGSTOP: the worker keeps its connection and its token, and answers nothing.
+    signal(a.id(), 19);
+    finish(child, &log, Duration::from_secs(240));
+    signal(a.id(), 18);
+    for w in [&mut a, &mut b] {
+        signal(w.id(), 15);
+        let _ = w.wait();
+    }
+    assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "a stalled worker changed the run");
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert!(said.contains("timed out"), "no time-out was logged:\n{said}");
+    assert!(metrics(&run).pop().unwrap()["reissued"].as_u64().unwrap() >= 1);
+}
