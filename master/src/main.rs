@@ -378,14 +378,13 @@ fn finish(done: bool, run_dir: &std::path::Path) {
 }
 
 fn resume(args: ResumeArgs) -> anyhow::Result<()> {
-    let (cfg, _) = aerl_master::trainer::run_config(&args.run_dir)?;
+    let (cfg, hash) = aerl_master::trainer::run_config(&args.run_dir)?;
     let available = aerl_master::checkpoint::list(&args.run_dir);
     let chosen = match &args.checkpoint {
         Some(c) => c.clone(),
         None => available.first().cloned().with_context(|| format!("{} holds no checkpoint to resume from", args.run_dir.display()))?,
     };
     // The checkpoint is checked before anything starts (or writes into the run directory).
-    let (_, hash) = aerl_master::trainer::run_config(&args.run_dir)?;
     let state = match aerl_master::checkpoint::read::<aerl_master::trainer::TrainerState>(&chosen, hash) {
         Ok(s) => s,
         Err(e) => {

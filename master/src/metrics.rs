@@ -89,16 +89,8 @@ impl Metrics {
     /// rest (computed after the checkpoint) dropped, and CSV and TensorBoard rebuilt from them.
     pub fn resume(dir: &Path, generations: u64) -> anyhow::Result<Self> {
         let path = dir.join("metrics.jsonl");
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        let kept: Vec<serde_json::Map<String, Value>> = text
-            .lines()
-            .take(generations as usize)
-            .enumerate()
-            .map(|(i, l)| match serde_json::from_str::<Value>(l) {
-                Ok(Value::Object(m)) => Ok(m),
-                _ => Err(anyhow::anyhow!("{} line {} is not a metrics row", path.display(), i + 1)),
-            })
-            .collect::<anyhow::Result<_>>()?;
+        // Only the kept rows are parsed: a line cut short by a crash lies beyond them.
+        let kept = crate::report::read_first_rows(dir, generations as usize)?;
         anyhow::ensure!(
             kept.len() as u64 == generations,
             "{} holds {} rows but the checkpoint is at generation {generations}",

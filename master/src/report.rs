@@ -61,9 +61,15 @@ pub fn find_runs(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
 
 /// The rows of a run's `metrics.jsonl`.
 pub fn read_rows(dir: &Path) -> anyhow::Result<Vec<serde_json::Map<String, Value>>> {
+    read_first_rows(dir, usize::MAX)
+}
+
+/// The first `n` rows of a run's `metrics.jsonl` (the lines after them are not read).
+pub fn read_first_rows(dir: &Path, n: usize) -> anyhow::Result<Vec<serde_json::Map<String, Value>>> {
     let path = dir.join("metrics.jsonl");
     let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     text.lines()
+        .take(n)
         .enumerate()
         .map(|(i, l)| match serde_json::from_str::<Value>(l) {
             Ok(Value::Object(m)) => Ok(m),
