@@ -54,6 +54,8 @@ fn main() -> anyhow::Result<()> {
         sac.update(&b, None);
     }
     let ours = updates as f64 / t0.elapsed().as_secs_f64();
+    println!("{} on {device_name}, {threads} threads, batch 256, (256, 256) networks, {updates} updates", task.id());
+    println!("AERL SAC  {ours:>8.1} updates/s  ({:.2} ms/update)", 1e3 / ours);
     let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-sac.sh");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/sb3_sac.py");
     let out = Command::new(python)
@@ -61,8 +63,6 @@ fn main() -> anyhow::Result<()> {
         .output()?;
     anyhow::ensure!(out.status.success(), "sb3_sac.py failed: {}", String::from_utf8_lossy(&out.stderr));
     let sb3: f64 = String::from_utf8_lossy(&out.stdout).trim().parse()?;
-    println!("{} on {device_name}, {threads} threads, batch 256, (256, 256) networks, {updates} updates", task.id());
-    println!("AERL SAC  {ours:>8.1} updates/s  ({:.2} ms/update)", 1e3 / ours);
     println!("SB3 SAC   {sb3:>8.1} updates/s  ({:.2} ms/update)", 1e3 / sb3);
     println!("ratio     {:>8.2}x", ours / sb3);
     Ok(())

@@ -6,7 +6,9 @@
 //! - the actor's flat tensor *is* proto's layout (`fc1, fc2, mean, log_std`, `nn.Linear` order),
 //!   so an individual is `actor[..individual_len]` with no copying tricks;
 //! - the twin critics are one batched network (`[2, in, out]` weights, `baddbmm`), and the
-//!   Polyak update is one `lerp_` over the flat vector.
+//!   Polyak update is one `lerp_` over the flat vector;
+//! - gradients are taken per weight and bias ([`Params`]) and concatenated into one flat gradient
+//!   for one Adam step over the flat vector.
 
 use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN, PolicyLayout};
 use aerl_proto::noise::NoiseRng;
@@ -73,18 +75,62 @@ fn uniform_init(rng: &mut NoiseRng, fan_in: usize, out: &mut [f32]) {
     out.iter_mut().for_each(|v| *v = rng.uniform_in(-bound, bound) as f32);
 }
 
+/// One network's parameters: a flat tensor (no gradient) and, aliasing its storage, one tensor per
+/// weight and bias in flat order, covering it exactly, both as gradient leaves and as constants.
+/// Differentiating through `narrow` views of the flat tensor would instead build a zero-filled
+/// flat-size gradient per view and add them all up, a sixth of an update's time on CPU.
+struct Params {
+    flat: Tensor,
+    /// Leaves that require a gradient, for the loss that trains this network.
+    leaves: Vec<Tensor>,
+    /// The same views without gradient, for losses that use this network as a constant.
+    consts: Vec<Tensor>,
+}
+
+impl Params {
+    /// Parameters holding `values`, split into tensors of `shapes` (in flat order).
+    fn new(values: &[f32], shapes: &[Vec<i64>], device: Device) -> Self {
+        let n: i64 = shapes.iter().map(|s| s.iter().product::<i64>()).sum();
+        assert_eq!(n as usize, values.len(), "parameter shapes must cover the flat vector");
+        let flat = Tensor::from_slice(values).to_device(device);
+        let mut off = 0;
+        let consts: Vec<Tensor> = shapes
+            .iter()
+            .map(|shape| {
+                let len: i64 = shape.iter().product();
+                let v = flat.narrow(0, off, len).view(shape.as_slice());
+                off += len;
+                v
+            })
+            .collect();
+        let leaves = consts.iter().map(|c| c.detach().set_requires_grad(true)).collect();
+        Params { flat, leaves, consts }
+    }
+
+    /// `d loss / d params` as one flat tensor (zero where `loss` does not depend on a tensor).
+    fn gradient(&self, loss: &Tensor) -> Tensor {
+        let grads = Tensor::run_backward(&[loss], &self.leaves, false, false);
+        let flat: Vec<Tensor> = grads
+            .iter()
+            .zip(&self.leaves)
+            .map(|(g, leaf)| if g.defined() { g.view([-1]) } else { leaf.detach().zeros_like().view([-1]) })
+            .collect();
+        Tensor::cat(&flat, 0)
+    }
+}
+
 /// The SAC learner.
 pub struct Sac {
     pub layout: PolicyLayout,
     pub device: Device,
     params: SacParams,
     /// Actor parameters, proto layout.
-    actor: Tensor,
+    actor: Params,
     /// Fused twin critic parameters.
-    critic: Tensor,
-    /// Target critic (no gradient).
-    target: Tensor,
-    log_alpha: Tensor,
+    critic: Params,
+    /// Target critic (used as a constant only).
+    target: Params,
+    log_alpha: Params,
     actor_opt: FlatAdam,
     critic_opt: FlatAdam,
     alpha_opt: FlatAdam,
@@ -100,6 +146,7 @@ pub struct Sac {
 impl Sac {
     /// A new learner with networks initialised from `seed`.
     pub fn new(layout: PolicyLayout, params: SacParams, device: Device, seed: u64) -> anyhow::Result<Self> {
+        keep_freed_heap();
         let mut rng = NoiseRng::new(seed);
         let mut actor0 = vec![0f32; layout.actor_len()];
         for l in [layout.fc1(), layout.fc2(), layout.mean(), layout.log_std()] {
@@ -113,14 +160,21 @@ impl Sac {
             uniform_init(&mut rng, i, &mut critic0[off..off + n]);
             off += n;
         }
-        let leaf = |v: &[f32]| Tensor::from_slice(v).to_device(device).set_requires_grad(true);
-        let actor = leaf(&actor0);
-        let critic = leaf(&critic0);
-        let log_alpha = leaf(&[0.0]);
-        let target = critic.detach().copy();
-        let actor_opt = FlatAdam::new(&actor, params.lr);
-        let critic_opt = FlatAdam::new(&critic, params.lr);
-        let alpha_opt = FlatAdam::new(&log_alpha, params.lr);
+        let actor_shapes: Vec<Vec<i64>> = [layout.fc1(), layout.fc2(), layout.mean(), layout.log_std()]
+            .iter()
+            .flat_map(|l| [vec![l.outputs as i64, l.inputs as i64], vec![l.outputs as i64]])
+            .collect();
+        let critic_shapes: Vec<Vec<i64>> = critic_layers(&layout)
+            .iter()
+            .flat_map(|&(i, o)| [vec![2, i as i64, o as i64], vec![2, 1, o as i64]])
+            .collect();
+        let actor = Params::new(&actor0, &actor_shapes, device);
+        let critic = Params::new(&critic0, &critic_shapes, device);
+        let target = Params::new(&critic0, &critic_shapes, device);
+        let log_alpha = Params::new(&[0.0], &[vec![1]], device);
+        let actor_opt = FlatAdam::new(&actor.flat, params.lr);
+        let critic_opt = FlatAdam::new(&critic.flat, params.lr);
+        let alpha_opt = FlatAdam::new(&log_alpha.flat, params.lr);
         Ok(Sac {
             layout,
             device,
@@ -140,8 +194,7 @@ impl Sac {
 
     /// The actor blob in proto's layout (individual + log-std head).
     pub fn actor_blob(&self) -> Vec<f32> {
-        let t = self.actor.detach().to_device(Device::Cpu);
-        Vec::<f32>::try_from(&t).expect("actor tensor is f32")
+        to_vec(&self.actor.flat)
     }
 
     /// Overwrites the actor's trunk + mean head (the individual part) with `individual`.
@@ -149,6 +202,7 @@ impl Sac {
         assert_eq!(individual.len(), self.layout.individual_len());
         tch::no_grad(|| {
             self.actor
+                .flat
                 .narrow(0, 0, individual.len() as i64)
                 .copy_(&Tensor::from_slice(individual).to_device(self.device));
         });
@@ -156,25 +210,16 @@ impl Sac {
 
     /// Current temperature `alpha = exp(log_alpha)`.
     pub fn alpha(&self) -> f64 {
-        self.log_alpha.exp().double_value(&[0])
-    }
-
-    /// A view of `len` parameters at `offset` of `flat`, shaped `shape`.
-    fn view(flat: &Tensor, offset: usize, shape: &[i64]) -> Tensor {
-        let n: i64 = shape.iter().product();
-        flat.narrow(0, offset as i64, n).view(shape)
+        self.log_alpha.flat.exp().double_value(&[0])
     }
 
     /// Actor forward: `(mean, log_std)` for observations `[B, O]`.
     pub fn actor_forward(&self, obs: &Tensor) -> (Tensor, Tensor) {
-        let l = &self.layout;
-        let lin = |x: &Tensor, layer: aerl_proto::layout::Linear| {
-            let w = Self::view(&self.actor, layer.offset, &[layer.outputs as i64, layer.inputs as i64]);
-            let b = Self::view(&self.actor, layer.bias_offset(), &[layer.outputs as i64]);
-            x.linear(&w, Some(&b))
-        };
-        let h = lin(&lin(obs, l.fc1()).relu(), l.fc2()).relu();
-        (lin(&h, l.mean()), lin(&h, l.log_std()))
+        // Leaves in flat order: fc1 (w, b), fc2, mean, log_std.
+        let p = &self.actor.leaves;
+        let lin = |x: &Tensor, k: usize| x.linear(&p[2 * k], Some(&p[2 * k + 1]));
+        let h = lin(&lin(obs, 0).relu(), 1).relu();
+        (lin(&h, 2), lin(&h, 3))
     }
 
     /// A reparameterised tanh-Gaussian sample and its log-probability: `(a, log pi(a|s))`,
@@ -193,20 +238,16 @@ impl Sac {
         (u.tanh(), gauss - log_det)
     }
 
-    /// Twin critic forward on flat parameters `flat`: `[2, B]` Q-values for `(s, a)`.
-    fn q(&self, flat: &Tensor, obs: &Tensor, act: &Tensor) -> Tensor {
+    /// Twin critic forward with parameters `p` (weights `[2, in, out]` and biases `[2, 1, out]`
+    /// per layer): `[2, B]` Q-values for `(s, a)`.
+    fn q(p: &[Tensor], obs: &Tensor, act: &Tensor) -> Tensor {
         let x = Tensor::cat(&[obs, act], 1);
         let b = x.size()[0];
         let mut h = x.unsqueeze(0).expand([2, b, x.size()[1]], false);
-        let mut off = 0;
-        let layers = critic_layers(&self.layout);
-        for (k, &(i, o)) in layers.iter().enumerate() {
-            let (i, o) = (i as i64, o as i64);
-            let w = Self::view(flat, off, &[2, i, o]);
-            let bias = Self::view(flat, off + (2 * i * o) as usize, &[2, 1, o]);
-            off += (2 * (i * o + o)) as usize;
-            h = bias.baddbmm(&h, &w, 1.0, 1.0);
-            if k + 1 < layers.len() {
+        let layers = p.len() / 2;
+        for k in 0..layers {
+            h = p[2 * k + 1].baddbmm(&h, &p[2 * k], 1.0, 1.0);
+            if k + 1 < layers {
                 h = h.relu();
             }
         }
@@ -217,24 +258,23 @@ impl Sac {
     /// direction `D(phi_RL, phi_best)` (Eq. 9) over the individual part of the actor.
     pub fn update(&mut self, batch: &Batch, best: Option<&Tensor>) -> UpdateStats {
         let (gamma, tau) = (self.params.gamma, self.params.tau);
-        let alpha = self.log_alpha.exp().detach();
+        let alpha = self.log_alpha.flat.exp();
         // Critic: y = r + gamma (1 - terminated) (min_j Q'_j(s', a') - alpha log pi(a'|s')).
         let y = tch::no_grad(|| {
             let (a2, logp2) = self.sample(&batch.next_obs);
-            let q2 = self.q(&self.target, &batch.next_obs, &a2).min_dim(0, false).0;
+            let q2 = Self::q(&self.target.consts, &batch.next_obs, &a2).min_dim(0, false).0;
             &batch.reward + (1.0 - &batch.terminated) * gamma * (q2 - &alpha * logp2)
         });
-        let q = self.q(&self.critic, &batch.obs, &batch.act);
+        let q = Self::q(&self.critic.leaves, &batch.obs, &batch.act);
         let critic_loss: Tensor = (q.get(0).mse_loss(&y, Reduction::Mean) + q.get(1).mse_loss(&y, Reduction::Mean)) * 0.5;
-        self.critic_opt.zero_grad(&self.critic);
-        critic_loss.backward();
-        self.critic_opt.step(&self.critic);
+        let g = self.critic.gradient(&critic_loss);
+        self.critic_opt.step(&self.critic.flat, &g);
 
         // Actor: E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best).
         let (a, logp) = self.sample(&batch.obs);
-        // The critic's weights are constants here (detached): the actor loss needs dQ/da only,
-        // so no weight gradients of the critics are computed for it.
-        let qpi = self.q(&self.critic.detach(), &batch.obs, &a).min_dim(0, false).0;
+        // The critic's weights are constants here: the actor loss needs dQ/da only, so no weight
+        // gradients of the critics are computed for it.
+        let qpi = Self::q(&self.critic.consts, &batch.obs, &a).min_dim(0, false).0;
         let mut actor_loss = (&alpha * &logp - qpi).mean(Kind::Float);
         let mut direction = 0.0;
         if let Some(best) = best {
@@ -242,18 +282,16 @@ impl Sac {
             direction = d.double_value(&[]);
             actor_loss = actor_loss + d;
         }
-        self.actor_opt.zero_grad(&self.actor);
-        actor_loss.backward();
-        self.actor_opt.step(&self.actor);
+        let g = self.actor.gradient(&actor_loss);
+        self.actor_opt.step(&self.actor.flat, &g);
 
         // Temperature: minimise -log_alpha (log pi + target entropy).
-        let alpha_loss = -(&self.log_alpha * (logp.detach() + self.target_entropy)).mean(Kind::Float);
-        self.alpha_opt.zero_grad(&self.log_alpha);
-        alpha_loss.backward();
-        self.alpha_opt.step(&self.log_alpha);
+        let alpha_loss = -(&self.log_alpha.leaves[0] * (logp.detach() + self.target_entropy)).mean(Kind::Float);
+        let g = self.log_alpha.gradient(&alpha_loss);
+        self.alpha_opt.step(&self.log_alpha.flat, &g);
 
         tch::no_grad(|| {
-            let _ = self.target.lerp_(&self.critic, tau);
+            let _ = self.target.flat.lerp_(&self.critic.flat, tau);
         });
         self.updates += 1;
         UpdateStats {
@@ -268,8 +306,9 @@ impl Sac {
     /// Eq. 7 (`kappa ||phi_RL - phi_best||_1`) or Eq. 8 (`kappa ||phi_RL - phi_best||_2`) over the
     /// actor's individual part; `phi_best` is a constant. Its gradient is Eq. 11 / Eq. 12.
     pub fn direction_term(&self, best: &Tensor) -> Tensor {
-        let n = self.layout.individual_len() as i64;
-        let diff = self.actor.narrow(0, 0, n) - best;
+        // The individual part is the first three layers' (weight, bias) leaves.
+        let individual: Vec<Tensor> = self.actor.leaves[..6].iter().map(|t| t.view([-1])).collect();
+        let diff = Tensor::cat(&individual, 0) - best;
         let kappa = self.params.kappa;
         match self.params.direction {
             Direction::L1 => diff.abs().sum(Kind::Float) * kappa,
@@ -282,10 +321,10 @@ impl Sac {
     /// sampling stream and the update count.
     pub fn state(&self) -> SacState {
         SacState {
-            actor: to_vec(&self.actor),
-            critic: to_vec(&self.critic),
-            target: to_vec(&self.target),
-            log_alpha: to_vec(&self.log_alpha)[0],
+            actor: to_vec(&self.actor.flat),
+            critic: to_vec(&self.critic.flat),
+            target: to_vec(&self.target.flat),
+            log_alpha: to_vec(&self.log_alpha.flat)[0],
             actor_opt: self.actor_opt.state(),
             critic_opt: self.critic_opt.state(),
             alpha_opt: self.alpha_opt.state(),
@@ -305,10 +344,10 @@ impl Sac {
         check("target critic", s.target.len(), critic_len(&self.layout))?;
         let dev = self.device;
         tch::no_grad(|| {
-            self.actor.copy_(&Tensor::from_slice(&s.actor).to_device(dev));
-            self.critic.copy_(&Tensor::from_slice(&s.critic).to_device(dev));
-            self.target.copy_(&Tensor::from_slice(&s.target).to_device(dev));
-            self.log_alpha.copy_(&Tensor::from_slice(&[s.log_alpha]).to_device(dev));
+            self.actor.flat.copy_(&Tensor::from_slice(&s.actor).to_device(dev));
+            self.critic.flat.copy_(&Tensor::from_slice(&s.critic).to_device(dev));
+            self.target.flat.copy_(&Tensor::from_slice(&s.target).to_device(dev));
+            self.log_alpha.flat.copy_(&Tensor::from_slice(&[s.log_alpha]).to_device(dev));
         });
         self.actor_opt.restore(&s.actor_opt, dev)?;
         self.critic_opt.restore(&s.critic_opt, dev)?;
@@ -323,16 +362,40 @@ impl Sac {
         if self.params.direction == Direction::None {
             return vec![0.0; self.layout.actor_len()];
         }
-        self.actor_opt.zero_grad(&self.actor);
-        self.direction_term(best).backward();
-        let g = to_vec(&self.actor.grad());
-        self.actor_opt.zero_grad(&self.actor);
-        g
+        to_vec(&self.actor.gradient(&self.direction_term(best)))
     }
 
     /// A constant tensor of an individual (`phi_best`), on the learner's device.
     pub fn constant(&self, individual: &[f32]) -> Tensor {
         Tensor::from_slice(individual).to_device(self.device)
+    }
+}
+
+/// Makes glibc keep freed blocks for reuse instead of giving them back to the kernel. An update
+/// allocates and frees dozens of 0.5 MB tensors; by default glibc maps each one fresh (or trims
+/// the heap after it is freed), so every update paid page faults on zero-filled pages: about a
+/// tenth of its time on CPU. The cost is that the learner keeps up to `TRIM` of freed heap.
+fn keep_freed_heap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            // glibc's <malloc.h>.
+            const M_TRIM_THRESHOLD: i32 = -1;
+            const M_MMAP_THRESHOLD: i32 = -3;
+            /// Blocks up to this size come from the heap (glibc's largest allowed value).
+            const MMAP: i32 = 32 << 20;
+            /// Freed memory at the top of the heap kept before trimming.
+            const TRIM: i32 = 512 << 20;
+            unsafe extern "C" {
+                fn mallopt(param: i32, value: i32) -> i32;
+            }
+            // SAFETY: mallopt only sets allocator parameters; a refused value (0) changes nothing.
+            unsafe {
+                mallopt(M_MMAP_THRESHOLD, MMAP);
+                mallopt(M_TRIM_THRESHOLD, TRIM);
+            }
+        });
     }
 }
 
@@ -380,20 +443,9 @@ impl FlatAdam {
         FlatAdam { lr, m: param.detach().zeros_like(), v: param.detach().zeros_like(), t: 0 }
     }
 
-    fn zero_grad(&self, param: &Tensor) {
-        let mut g = param.grad();
-        if g.defined() {
-            let _ = g.zero_();
-        }
-    }
-
-    /// `m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2;
+    /// With gradient `g`: `m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2;
     /// p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
-    fn step(&mut self, param: &Tensor) {
-        let g = param.grad();
-        if !g.defined() {
-            return;
-        }
+    fn step(&mut self, param: &Tensor, g: &Tensor) {
         self.t += 1;
         let bc1 = 1.0 - Self::BETA1.powi(self.t as i32);
         let bc2 = 1.0 - Self::BETA2.powi(self.t as i32);
@@ -401,7 +453,7 @@ impl FlatAdam {
         tch::no_grad(|| {
             // In place, two temporaries: m, v as lerps towards g, g^2; then
             // p += m / d with d = -(sqrt(v) / sqrt(bc2) + eps) / step.
-            let _ = self.m.lerp_(&g, 1.0 - Self::BETA1);
+            let _ = self.m.lerp_(g, 1.0 - Self::BETA1);
             let _ = self.v.lerp_(&g.square(), 1.0 - Self::BETA2);
             let mut d = self.v.sqrt();
             let _ = d.g_div_scalar_(bc2.sqrt()).g_add_scalar_(Self::EPS).g_mul_scalar_(-1.0 / step);
