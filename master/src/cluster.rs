@@ -23,6 +23,7 @@ use aerl_proto::messages::{self, Blob, BlobId, Outcome, TaskResult, TaskSpec};
 use aerl_worker::{Rollout, Task, task::task_set_id};
 use anyhow::Context;
 use tracing::{debug, info, warn};
+use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
@@ -577,7 +578,11 @@ impl Dispatcher {
                 return;
             };
             self.idle_since = None;
-            if let Err(e) = self.session.put(keys::task(&self.run, &worker), p.bytes.clone()).wait() {
+            // Block, not zenoh's default Drop, which may lose a message under load: a lost task
+            // stalls until `task_timeout_s`. A worker is sent no more tasks than its free slots,
+            // so its queue never fills with them.
+            let put = self.session.put(keys::task(&self.run, &worker), p.bytes.clone()).congestion_control(CongestionControl::Block);
+            if let Err(e) = put.wait() {
                 warn!(task = id, %worker, "cannot send the task: {e}");
                 return;
             }

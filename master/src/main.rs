@@ -430,6 +430,7 @@ fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::path::
         // Loopback for the local workers, any free port.
         listen.push("tcp/127.0.0.1:0".into());
     }
+    aerl_master::sac::use_every_core();
     let session = cluster::open(session::config(w.zenoh_config.as_deref(), Role::Router, &[], &listen)?)?;
     let locators = cluster::locators(&session);
     if remote {
@@ -443,9 +444,6 @@ fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::path::
         .find(|l| l.starts_with("tcp/"))
         .with_context(|| format!("local workers need a tcp/ endpoint on the learner; it listens on {locators:?}"))?
         .clone();
-    // Torch's threads get the cores the workers leave.
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    tch::set_num_threads(cores.saturating_sub(local).max(1) as i32);
     let mut extra = Vec::new();
     if w.worker_step_sleep_us > 0 {
         extra.extend(["--step-sleep-us".to_string(), w.worker_step_sleep_us.to_string()]);

@@ -78,7 +78,7 @@ fn uniform_init(rng: &mut NoiseRng, fan_in: usize, out: &mut [f32]) {
 /// One network's parameters: a flat tensor (no gradient) and, aliasing its storage, one tensor per
 /// weight and bias in flat order, covering it exactly, both as gradient leaves and as constants.
 /// Differentiating through `narrow` views of the flat tensor would instead build a zero-filled
-/// flat-size gradient per view and add them all up, a sixth of an update's time on CPU.
+/// flat-size gradient per view and add them all up (0.5 ms of a 13 ms update on CPU).
 struct Params {
     flat: Tensor,
     /// Leaves that require a gradient, for the loss that trains this network.
@@ -113,7 +113,7 @@ impl Params {
         let flat: Vec<Tensor> = grads
             .iter()
             .zip(&self.leaves)
-            .map(|(g, leaf)| if g.defined() { g.view([-1]) } else { leaf.detach().zeros_like().view([-1]) })
+            .map(|(g, leaf)| if g.defined() { g.reshape([-1]) } else { leaf.detach().zeros_like().view([-1]) })
             .collect();
         Tensor::cat(&flat, 0)
     }
@@ -369,6 +369,15 @@ impl Sac {
     pub fn constant(&self, individual: &[f32]) -> Tensor {
         Tensor::from_slice(individual).to_device(self.device)
     }
+}
+
+/// Gives torch every core of this machine, whatever the number of local workers: the learner
+/// spends its time in the SAC phase, while the workers only run the next generation's ES
+/// individuals; and a thread count that followed the workers would make the run depend on them
+/// (some of the update's matrix products, e.g. the gradient of 6-row action heads, split their
+/// sums by thread).
+pub fn use_every_core() {
+    tch::set_num_threads(std::thread::available_parallelism().map_or(1, |n| n.get()) as i32);
 }
 
 /// Makes glibc keep freed blocks for reuse instead of giving them back to the kernel. An update

@@ -112,8 +112,12 @@ fn learner_and_one_worker_train_aesac_and_improve() {
 #[test]
 fn one_and_three_workers_give_the_same_run_as_in_process() {
     let dir = scratch("reproducible");
-    for preset in ["es", "aesac"] {
-        let cfg = config(&dir, preset, "Hopper-v5", 5, "");
+    // aesac with the paper's network and batch on HalfCheetah: there the update's matrix products
+    // are big enough to be split by thread, and the learner's thread count must not follow the
+    // number of workers. The in-process run below uses every core too, as the learner does.
+    aerl_master::sac::use_every_core();
+    for (preset, env, extra) in [("es", "Hopper-v5", ""), ("aesac", "HalfCheetah-v5", "hidden = 256\nbatch_size = 256\n")] {
+        let cfg = config(&dir, preset, env, 5, extra);
         let one = run_local(&dir, &cfg, &format!("{preset}-1"), 1);
         let three = run_local(&dir, &cfg, &format!("{preset}-3"), 3);
         let (a, b) = (algorithm_rows(&one), algorithm_rows(&three));

@@ -18,6 +18,7 @@ use aerl_proto::layout::PolicyLayout;
 use aerl_proto::messages::{self, Blob, BlobId, Outcome, TaskResult, TaskSpec, WireError};
 use anyhow::Context;
 use tracing::{debug, info, warn};
+use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
 use crate::rollout::{Roller, RolloutRequest};
@@ -145,7 +146,11 @@ impl Slots {
         let result = TaskResult { task: spec.id, worker: self.id.clone(), outcome };
         match messages::encode(run, &result) {
             Ok(payload) => {
-                if let Err(e) = self.session.put(keys::result(run, &self.id), payload).wait() {
+                // Block, not zenoh's default Drop: under load Drop loses large messages (a
+                // result with transitions is hundreds of kB), and a lost result stalls its task
+                // until `task_timeout_s`.
+                let put = self.session.put(keys::result(run, &self.id), payload).congestion_control(CongestionControl::Block);
+                if let Err(e) = put.wait() {
                     warn!(run, task = spec.id, "cannot send the result: {e}");
                 }
             }
