@@ -160,10 +160,8 @@ impl Sac {
             uniform_init(&mut rng, i, &mut critic0[off..off + n]);
             off += n;
         }
-        let actor_shapes: Vec<Vec<i64>> = [layout.fc1(), layout.fc2(), layout.mean(), layout.log_std()]
-            .iter()
-            .flat_map(|l| [vec![l.outputs as i64, l.inputs as i64], vec![l.outputs as i64]])
-            .collect();
+        let actor_shapes: Vec<Vec<i64>> =
+            layout.tensors(true).into_iter().map(|(_, shape, _)| shape.iter().map(|&d| d as i64).collect()).collect();
         let critic_shapes: Vec<Vec<i64>> = critic_layers(&layout)
             .iter()
             .flat_map(|&(i, o)| [vec![2, i as i64, o as i64], vec![2, 1, o as i64]])
@@ -306,8 +304,9 @@ impl Sac {
     /// Eq. 7 (`kappa ||phi_RL - phi_best||_1`) or Eq. 8 (`kappa ||phi_RL - phi_best||_2`) over the
     /// actor's individual part; `phi_best` is a constant. Its gradient is Eq. 11 / Eq. 12.
     pub fn direction_term(&self, best: &Tensor) -> Tensor {
-        // The individual part is the first three layers' (weight, bias) leaves.
-        let individual: Vec<Tensor> = self.actor.leaves[..6].iter().map(|t| t.view([-1])).collect();
+        // The individual part: the leading leaves, a weight and a bias per layer of an individual.
+        let n = 2 * self.layout.individual_layers().len();
+        let individual: Vec<Tensor> = self.actor.leaves[..n].iter().map(|t| t.view([-1])).collect();
         let diff = Tensor::cat(&individual, 0) - best;
         let kappa = self.params.kappa;
         match self.params.direction {
