@@ -8,8 +8,8 @@ use std::process::Command;
 use std::sync::Arc;
 
 use aerl_master::config::Config;
-use aerl_master::evaluator::{EvalTask, Evaluator, InProcess};
-use aerl_master::trainer::Trainer;
+use aerl_master::runtime::evaluator::{EvalTask, Evaluator, InProcess};
+use aerl_master::algo::trainer::Trainer;
 use aerl_worker::Mode;
 
 fn arg(name: &str, default: &str) -> String {
@@ -37,7 +37,7 @@ fn main() -> anyhow::Result<()> {
             let mut t = Trainer::new(cfg.clone(), ev, None)?;
             let t0 = std::time::Instant::now();
             let mut last = None;
-            while last.as_ref().is_none_or(|r: &aerl_master::trainer::Row| r.env_steps < steps) {
+            while last.as_ref().is_none_or(|r: &aerl_master::outputs::metrics::Row| r.env_steps < steps) {
                 last = Some(t.step()?);
             }
             let actor = t.sac().unwrap().actor_blob();
@@ -45,7 +45,7 @@ fn main() -> anyhow::Result<()> {
             let mut ev = InProcess::new(cfg.task()?, cfg.layout()?, &assets, 0)?;
             let blob: Arc<[f32]> = Arc::from(&actor[..n]);
             let tasks: Vec<EvalTask> = (0..10)
-                .map(|k| EvalTask { blob: blob.clone(), noise_seed: 0, sign: 1.0, lambda: 0.0, mode: Mode::Deterministic, env_seed: 1_000_000 + k, record: false })
+                .map(|k| EvalTask::unmutated(blob.clone(), Mode::Deterministic, 1_000_000 + k, false))
                 .collect();
             let r = ev.evaluate(tasks)?.iter().map(|r| r.fitness).sum::<f64>() / 10.0;
             let row = last.unwrap();

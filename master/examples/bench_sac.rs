@@ -8,8 +8,8 @@
 use std::process::Command;
 use std::time::Instant;
 
-use aerl_master::replay::Replay;
-use aerl_master::sac::{Direction, Sac, SacParams};
+use aerl_master::algo::replay::Replay;
+use aerl_master::algo::sac::{Direction, Sac, SacParams};
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use aerl_worker::{Task, Transitions};

@@ -9,7 +9,7 @@ use aerl_worker::Task;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 
-use crate::sac::Direction;
+use crate::algo::sac::Direction;
 
 /// How the mutation rate `lambda` moves over a run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -68,8 +68,11 @@ pub struct Config {
     pub crossover_fraction: f64,
     /// `beta_ES`, the ES learning rate (Adam).
     pub beta_es: f64,
-    /// Which individuals the ES gradient uses.
+    /// Which individuals the ES gradient uses (complete mirrored pairs of them only).
     pub es_gradient: EsGradientOver,
+    /// Both halves of a mirrored pair run on one episode seed (common random numbers), so that
+    /// their difference measures the mutation, not the reset noise. `false`: each its own.
+    pub shared_episode_seed: bool,
     /// `lambda_start`, the initial mutation rate.
     pub lambda_start: f64,
     /// `lambda_final` of Eq. 13.
@@ -118,6 +121,11 @@ pub struct Config {
     /// Gradient steps per SAC phase; 0 = one per environment step the phase's exploration
     /// episodes took (update-to-data ratio 1, as SB3; the `sac` preset's default).
     pub sac_updates_per_phase: u64,
+    /// A SAC phase also runs the updates of the generations the adaptive module skipped since
+    /// the previous phase, so that after G generations `sac_updates = G x sac_updates_per_phase`
+    /// as in `esac` (paper section 4.5: "the reinforcement learning training steps in our
+    /// algorithm are the same as in ESAC"). `false`: a skipped generation's updates are lost.
+    pub sac_catch_up: bool,
 
     /// Deterministic evaluation episodes of the SAC actor per generation (`sac` preset; 0 = none).
     pub eval_episodes: usize,
@@ -145,6 +153,7 @@ impl Config {
             crossover_fraction: 0.4,
             beta_es: 0.005,
             es_gradient: EsGradientOver::All,
+            shared_episode_seed: true,
             lambda_start: 0.06,
             lambda_final: 0.01,
             mutation_schedule: MutationSchedule::Decay,
@@ -168,6 +177,7 @@ impl Config {
             start_steps: 10_000,
             sac_explore_episodes: 1,
             sac_updates_per_phase: 1000,
+            sac_catch_up: true,
             eval_episodes: 0,
             checkpoint_every: 10,
             task_timeout_s: 300.0,
@@ -179,6 +189,7 @@ impl Config {
             adaptive: false,
             direction: Direction::None,
             mutation_schedule: MutationSchedule::Amt,
+            sac_catch_up: false,
             ..aesac.clone()
         };
         let with = |base: &Config, preset: &str| Config { preset: preset.into(), ..base.clone() };
@@ -186,7 +197,7 @@ impl Config {
             "aesac" => aesac,
             "aesac-l1" => Config { direction: Direction::L1, ..with(&aesac, name) },
             "esac" => esac,
-            "esac-adaptive" => Config { adaptive: true, ..with(&esac, name) },
+            "esac-adaptive" => Config { adaptive: true, sac_catch_up: true, ..with(&esac, name) },
             "esac-l1" => Config { direction: Direction::L1, ..with(&esac, name) },
             "esac-l2" => Config { direction: Direction::L2, ..with(&esac, name) },
             "sac" => Config {
@@ -197,9 +208,17 @@ impl Config {
                 direction: Direction::None,
                 eval_episodes: 1,
                 sac_updates_per_phase: 0,
+                sac_catch_up: false,
                 ..with(&aesac, name)
             },
-            "es" => Config { n_rl: 0, crossover_fraction: 0.0, adaptive: false, direction: Direction::None, ..with(&aesac, name) },
+            "es" => Config {
+                n_rl: 0,
+                crossover_fraction: 0.0,
+                adaptive: false,
+                direction: Direction::None,
+                sac_catch_up: false,
+                ..with(&aesac, name)
+            },
             other => bail!("unknown preset {other:?}; expected one of: {}", PRESETS.join(", ")),
         })
     }

@@ -2,7 +2,7 @@
 //! starts; `eval` runs a saved policy.
 
 use aerl_master::config::Config;
-use aerl_master::policy_file;
+use aerl_master::outputs::policy_file;
 use aerl_proto::layout::PolicyLayout;
 use aerl_worker::Task;
 
@@ -55,3 +55,45 @@ fn aerl_eval_prints_the_deterministic_returns() {
     assert!(String::from_utf8_lossy(&wrong.stderr).contains("was trained on Swimmer-v5, not Hopper-v5"));
     std::fs::remove_file(&path).unwrap();
 }
+
+/// A run writes the SAC actor's deterministic policy and the ES mean as they are in its
+/// checkpoint, and `aerl eval RUN_DIR` scores each of its policies into `eval.json`.
+#[test]
+fn a_run_writes_its_actor_and_es_mean_and_eval_scores_every_policy() {
+    let dir = std::env::temp_dir().join(format!("aerl-policies-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_aerl")).args(args).output().unwrap();
+        assert!(out.status.success(), "aerl {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let d = dir.to_str().unwrap();
+    run(&["train", "--preset", "aesac", "--env", "Hopper-v5", "--generations", "3", "--set", "hidden=16", "--set", "start_steps=100",
+          "--set", "batch_size=16", "--set", "sac_updates_per_phase=5", "--run-dir", d]);
+    let (_, hash) = aerl_master::outputs::run_config(&dir).unwrap();
+    let newest = aerl_master::outputs::checkpoint::list(&dir)[0].clone();
+    let state: aerl_master::algo::trainer::TrainerState = aerl_master::outputs::checkpoint::read(&newest, hash).unwrap();
+    let actor = policy_file::read(&dir.join("actor_policy.safetensors")).unwrap();
+    let mean = policy_file::read(&dir.join("mean_policy.safetensors")).unwrap();
+    let n = actor.layout.individual_len();
+    assert_eq!(actor.individual, state.sac.as_ref().unwrap().actor[..n], "actor_policy is not the actor's trunk and mean head");
+    assert_eq!(mean.individual, state.mean, "mean_policy is not the ES mean");
+    assert_ne!(actor.individual, mean.individual);
+
+    let table = run(&["eval", d, "--episodes", "3"]);
+    let e: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap()).unwrap();
+    let names: Vec<&str> = e["policies"].as_object().unwrap().keys().map(String::as_str).collect();
+    assert_eq!(names, ["actor", "best", "final", "mean"], "{e}");
+    assert_eq!(e["generations"], 3);
+    // The same returns as one policy's own evaluation, episode by episode.
+    let single = run(&["eval", dir.join("actor_policy.safetensors").to_str().unwrap(), "--episodes", "3"]);
+    let returns: Vec<f64> = single.lines().filter(|l| l.starts_with("episode")).map(|l| l.split_whitespace().nth(3).unwrap().parse().unwrap()).collect();
+    let stored: Vec<f64> = e["policies"]["actor"]["returns"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(returns.len(), 3);
+    for (a, b) in returns.iter().zip(&stored) {
+        assert!((a - b).abs() < 0.006, "eval.json says {b}, the single evaluation {a}");
+    }
+    assert!(table.lines().any(|l| l.starts_with("actor")) && table.lines().any(|l| l.starts_with("mean")), "{table}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+

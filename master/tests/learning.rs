@@ -14,8 +14,8 @@
 use std::sync::Arc;
 
 use aerl_master::config::Config;
-use aerl_master::evaluator::{EvalTask, Evaluator, InProcess};
-use aerl_master::trainer::Trainer;
+use aerl_master::runtime::evaluator::{EvalTask, Evaluator, InProcess};
+use aerl_master::algo::trainer::Trainer;
 use aerl_worker::{Mode, Task};
 
 fn config(preset: &str, seed: u64) -> Config {
@@ -40,7 +40,7 @@ fn mean_return(cfg: &Config, individual: &[f32]) -> f64 {
     let mut ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets, 0).unwrap();
     let blob: Arc<[f32]> = Arc::from(individual);
     let tasks: Vec<EvalTask> = (0..5)
-        .map(|k| EvalTask { blob: blob.clone(), noise_seed: 0, sign: 1.0, lambda: 0.0, mode: Mode::Deterministic, env_seed: 0xe7a1 + k, record: false })
+        .map(|k| EvalTask::unmutated(blob.clone(), Mode::Deterministic, 0xe7a1 + k, false))
         .collect();
     ev.evaluate(tasks).unwrap().iter().map(|r| r.fitness).sum::<f64>() / 5.0
 }

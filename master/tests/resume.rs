@@ -40,7 +40,7 @@ fn rows(run: &Path) -> Vec<BTreeMap<String, Value>> {
         .lines()
         .map(|l| {
             let mut m: BTreeMap<String, Value> = serde_json::from_str(l).unwrap();
-            for k in aerl_master::trainer::RUNTIME_FIELDS {
+            for k in aerl_master::outputs::metrics::RUNTIME_FIELDS {
                 m.remove(k);
             }
             m

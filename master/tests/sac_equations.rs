@@ -1,7 +1,7 @@
 //! SAC-side equations: the policy direction's gradient (Eq. 11 for L1, Eq. 12 for L2) is what
 //! tch's autograd gives, and the tch actor and the worker's Rust forward agree on actions.
 
-use aerl_master::sac::{Direction, Sac, SacParams};
+use aerl_master::algo::sac::{Direction, Sac, SacParams};
 use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN, PolicyLayout};
 use aerl_proto::noise::NoiseRng;
 use aerl_worker::Policy;

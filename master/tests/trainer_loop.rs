@@ -2,8 +2,9 @@
 //! direction term limited to the first `direction_steps` updates of a phase, reproducibility.
 
 use aerl_master::config::Config;
-use aerl_master::evaluator::InProcess;
-use aerl_master::trainer::{Row, Trainer};
+use aerl_master::runtime::evaluator::InProcess;
+use aerl_master::algo::trainer::Trainer;
+use aerl_master::outputs::metrics::Row;
 use aerl_worker::Task;
 
 fn assets() -> std::path::PathBuf {

@@ -96,7 +96,7 @@ pub fn algorithm_rows(run_dir: &std::path::Path) -> Vec<serde_json::Map<String, 
     metrics(run_dir)
         .into_iter()
         .map(|mut r| {
-            for k in aerl_master::trainer::RUNTIME_FIELDS {
+            for k in aerl_master::outputs::metrics::RUNTIME_FIELDS {
                 r.remove(k);
             }
             r

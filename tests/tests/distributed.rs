@@ -115,7 +115,7 @@ fn one_and_three_workers_give_the_same_run_as_in_process() {
     // aesac with the paper's network and batch on HalfCheetah: there the update's matrix products
     // are big enough to be split by thread, and the learner's thread count must not follow the
     // number of workers. The in-process run below uses every core too, as the learner does.
-    aerl_master::sac::use_every_core();
+    aerl_master::algo::sac::use_every_core();
     for (preset, env, extra) in [("es", "Hopper-v5", ""), ("aesac", "HalfCheetah-v5", "hidden = 256\nbatch_size = 256\n")] {
         let cfg = config(&dir, preset, env, 5, extra);
         let one = run_local(&dir, &cfg, &format!("{preset}-1"), 1);
@@ -126,9 +126,9 @@ fn one_and_three_workers_give_the_same_run_as_in_process() {
         assert!(metrics(&three).iter().all(|r| r["workers"] == 3));
         // The same as the in-process evaluator, through the library.
         let c = aerl_master::config::Config::from_file(&cfg).unwrap();
-        let ev = aerl_master::evaluator::InProcess::new(c.task().unwrap(), c.layout().unwrap(), &assets(), 2).unwrap();
+        let ev = aerl_master::runtime::evaluator::InProcess::new(c.task().unwrap(), c.layout().unwrap(), &assets(), 2).unwrap();
         let local = dir.join(format!("{preset}-inprocess"));
-        let mut t = aerl_master::trainer::Trainer::new(c, ev, Some(&local)).unwrap();
+        let mut t = aerl_master::algo::trainer::Trainer::new(c, ev, Some(&local)).unwrap();
         assert!(t.run(|_| {}).unwrap());
         assert_eq!(algorithm_rows(&local), a, "{preset}: Zenoh workers and the in-process evaluator differ");
     }

@@ -1,7 +1,7 @@
 //! A policy saved as safetensors loads in PyTorch (`safetensors.torch.load_file` into
 //! `nn.Linear` layers, strict) and reproduces the Rust worker's actions to 1e-5.
 
-use aerl_master::policy_file;
+use aerl_master::outputs::policy_file;
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use aerl_tests::{assets, nums, python};

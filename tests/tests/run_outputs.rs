@@ -40,7 +40,7 @@ fn tensorboard_and_csv_hold_the_jsonl_values_also_after_resume() {
 
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/read_tensorboard.py");
     let tb: Value = serde_json::from_str(&python(script.to_str().unwrap(), &[run.join("tensorboard").to_str().unwrap()])).unwrap();
-    for (tag, key) in aerl_master::metrics::TENSORBOARD_TAGS {
+    for (tag, key) in aerl_master::outputs::metrics::TENSORBOARD_TAGS {
         let points = tb[tag].as_array().unwrap_or_else(|| panic!("TensorBoard has no {tag}: {tb}"));
         assert_eq!(points.len(), rows.len(), "{tag}: one point per generation");
         for (p, r) in points.iter().zip(&rows) {
@@ -88,7 +88,7 @@ for path in sys.argv[1:]:
 print("ok")
 "#;
     let files: Vec<&str> = listed.lines().collect();
-    assert_eq!(files.len(), 8, "plot should list 4 figures x 2 formats: {listed}");
+    assert_eq!(files.len(), 10, "plot should list 5 figures x 2 formats: {listed}");
     let script = dir.join("check_figures.py");
     std::fs::write(&script, check).unwrap();
     let mut args = vec![];
@@ -111,6 +111,20 @@ fn fake_run(root: &Path, preset: &str, env: &str, seed: u64, final_return: f64, 
     std::fs::write(dir.join("metrics.jsonl"), rows.iter().map(|r| format!("{r}\n")).collect::<String>()).unwrap();
 }
 
+/// An `eval.json` for a fake run: its policies' returns over two episodes.
+fn fake_eval(root: &Path, cell: &str, generations: u64, policies: &[(&str, [f64; 2])]) {
+    let policies: serde_json::Map<String, Value> = policies
+        .iter()
+        .map(|(name, r)| {
+            let mean = (r[0] + r[1]) / 2.0;
+            let v = serde_json::json!({"returns": r, "steps": 20, "mean": mean, "sd": (r[0] - mean).abs(), "min": r[0].min(r[1]), "max": r[0].max(r[1])});
+            (name.to_string(), v)
+        })
+        .collect();
+    let e = serde_json::json!({"generations": generations, "episodes": 2, "seed": 0, "policies": policies});
+    std::fs::write(root.join(cell).join("eval.json"), e.to_string()).unwrap();
+}
+
 #[test]
 fn report_gives_the_papers_tables_of_known_runs() {
     let dir = scratch("report");
@@ -120,7 +134,20 @@ fn report_gives_the_papers_tables_of_known_runs() {
     fake_run(&grid, "esac", "Hopper-v5", 0, 50.0, 100.0, 2000, 1000);
     fake_run(&grid, "esac", "Hopper-v5", 1, 70.0, 140.0, 2000, 1000);
     fake_run(&grid, "esac", "Swimmer-v5", 4, 30.0, 10.0, 500, 100);
-    let md = aerl(&["report", grid.to_str().unwrap()], &dir);
+    // The unbiased returns of the aesac runs; the second seed's eval.json is older than its run
+    // (one generation of two) and must not be used.
+    fake_eval(&grid, "aesac-Hopper-v5-s0", 2, &[("actor", [90.0, 110.0]), ("mean", [40.0, 60.0]), ("best", [70.0, 70.0])]);
+    fake_eval(&grid, "aesac-Hopper-v5-s1", 1, &[("actor", [1.0, 1.0])]);
+    let md = aerl(&["report", grid.to_str().unwrap(), "--episodes", "2"], &dir);
+    let te = std::fs::read_to_string(grid.join("evaluated.csv")).unwrap();
+    assert_eq!(
+        te,
+        "task,preset,seeds,env_steps,sac_updates,last_gen_best_mean,policy,evaluated_seeds,min,max,mean\n\
+         Hopper-v5,aesac,2,2000,600,200,actor,1,100,100,100\n\
+         Hopper-v5,aesac,2,2000,600,200,best,1,70,70,70\n\
+         Hopper-v5,aesac,2,2000,600,200,mean,1,50,50,50\n"
+    );
+    assert!(md.contains("| Hopper-v5 | aesac | 2 | 2k | 600 | 200.0 [100.0, 300.0] | 100.0 [100.0, 100.0] (1) | 50.0 [50.0, 50.0] (1) | 70.0 [70.0, 70.0] (1) |  |"), "{md}");
     let t2 = std::fs::read_to_string(grid.join("table2.csv")).unwrap();
     assert_eq!(
         t2,
@@ -159,6 +186,17 @@ fn a_grid_runs_every_cell_on_one_worker_pool_and_feeds_report() {
     let before = std::fs::read(grid.join("es-Swimmer-v5-s1/metrics.jsonl")).unwrap();
     aerl(&args, &dir);
     assert_eq!(std::fs::read(grid.join("es-Swimmer-v5-s1/metrics.jsonl")).unwrap(), before);
-    let md = aerl(&["report", grid.to_str().unwrap()], &dir);
+    // The report scores every cell's policies over fresh episodes: es has no actor, esac both.
+    let md = aerl(&["report", grid.to_str().unwrap(), "--episodes", "2"], &dir);
     assert!(md.contains("| task | es | esac |") && md.contains("(2) | "), "{md}");
+    let te = std::fs::read_to_string(grid.join("evaluated.csv")).unwrap();
+    let policies = |preset: &str| -> Vec<String> {
+        te.lines().filter(|l| l.starts_with(&format!("Swimmer-v5,{preset},"))).map(|l| l.split(',').nth(6).unwrap().to_string()).collect()
+    };
+    assert_eq!(policies("es"), ["best", "final", "mean"], "{te}");
+    assert_eq!(policies("esac"), ["actor", "best", "final", "mean"], "{te}");
+    for cell in ["es-Swimmer-v5-s0", "esac-Swimmer-v5-s1"] {
+        let e: Value = serde_json::from_str(&std::fs::read_to_string(grid.join(cell).join("eval.json")).unwrap()).unwrap();
+        assert_eq!((e["generations"].as_u64(), e["episodes"].as_u64()), (Some(2), Some(2)), "{cell}: {e}");
+    }
 }

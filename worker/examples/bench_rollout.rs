@@ -35,7 +35,7 @@ fn main() {
         }
         // The episodes to time: rollouts of one policy (built once; rebuilding is timed apart)
         // until `steps` steps are reached.
-        let req = RolloutRequest { blob: &blob[..], noise_seed: 0, sign: 1.0, lambda: 0.0, mode: Mode::Deterministic, env_seed: 0, record: true };
+        let req = RolloutRequest::unmutated(&blob[..], Mode::Deterministic, 0, true);
         roller.prepare(&req).unwrap();
         let run_rollouts = |roller: &mut Roller| -> (f64, Vec<(u64, Vec<Vec<f32>>)>) {
             let (mut done, mut seed, mut episodes) = (0usize, 0u64, Vec::new());

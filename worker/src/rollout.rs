@@ -29,6 +29,13 @@ pub struct RolloutRequest<B> {
     pub record: bool,
 }
 
+impl<B> RolloutRequest<B> {
+    /// An episode of `blob` as it is (no mutation).
+    pub fn unmutated(blob: B, mode: Mode, env_seed: u64, record: bool) -> Self {
+        RolloutRequest { blob, noise_seed: 0, sign: 1.0, lambda: 0.0, mode, env_seed, record }
+    }
+}
+
 /// The result of one episode.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rollout {

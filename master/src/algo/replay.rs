@@ -5,7 +5,7 @@ use aerl_proto::noise::NoiseRng;
 use aerl_worker::Transitions;
 use tch::{Device, Tensor};
 
-use crate::sac::Batch;
+use crate::algo::sac::Batch;
 
 /// A fixed-capacity ring of transitions.
 pub struct Replay {

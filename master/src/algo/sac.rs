@@ -379,6 +379,64 @@ pub fn use_every_core() {
     tch::set_num_threads(std::thread::available_parallelism().map_or(1, |n| n.get()) as i32);
 }
 
+/// The learner's torch device for `device` = `"auto"` (CUDA if torch sees a device, else the
+/// CPU), `"cpu"` or `"cuda"`, logged with what this libtorch carries; `"cuda"` without a CUDA
+/// device is an error that says why.
+pub fn select_device(device: &str) -> anyhow::Result<Device> {
+    let loaded = if device == "cpu" { Err("not loaded: device = cpu".to_string()) } else { load_torch_cuda() };
+    let built = tch::utils::has_cuda();
+    let visible = if built { tch::Cuda::device_count() } else { 0 };
+    let libtorch = match (&loaded, built) {
+        (_, true) => format!(
+            "torch's CUDA library is loaded (CUDA runtime {}, cuDNN {}), {visible} device(s) visible",
+            cuda_version(tch::utils::version_cudart()),
+            tch::utils::version_cudnn()
+        ),
+        (Err(why), false) => format!("torch's CUDA library libtorch_cuda.so is {why}; a CPU-only libtorch or image (the learner-cuda image has it)"),
+        (Ok(()), false) => "libtorch_cuda.so loaded, but torch registered no CUDA backend".to_string(),
+    };
+    let chosen = match device {
+        "cpu" => Device::Cpu,
+        "cuda" | "auto" if tch::Cuda::is_available() => Device::Cuda(0),
+        "cuda" => anyhow::bail!(
+            "device = \"cuda\", but torch sees no CUDA device ({libtorch}): check the NVIDIA driver (nvidia-smi) and, in a \
+             container, that the GPU is passed in (docker: deploy/compose/gpu.yml or --gpus all; Kubernetes: nvidia.com/gpu); \
+             or train on the CPU with --device cpu (or auto)"
+        ),
+        "auto" => Device::Cpu,
+        other => anyhow::bail!("device = {other:?}; expected \"auto\", \"cpu\" or \"cuda\""),
+    };
+    tracing::info!("learner device: {} ({device} requested; {libtorch})", if chosen == Device::Cpu { "cpu".to_string() } else { "cuda:0".to_string() });
+    Ok(chosen)
+}
+
+/// Loads torch's CUDA library, which registers its CUDA backend. The binary links only
+/// `libtorch_cpu` (nothing of the CUDA library is called by name, so the linker drops it), which
+/// keeps one binary for CPU and CUDA images: CUDA is loaded here, when a device may use it.
+fn load_torch_cuda() -> Result<(), String> {
+    use std::ffi::{CStr, c_char, c_int, c_void};
+    unsafe extern "C" {
+        fn dlopen(filename: *const c_char, flags: c_int) -> *mut c_void;
+        fn dlerror() -> *const c_char;
+    }
+    const RTLD_NOW: c_int = 2;
+    const RTLD_GLOBAL: c_int = 0x100;
+    // SAFETY: dlopen with a NUL-terminated name; the handle is kept for the process's lifetime
+    // (torch's backend stays registered); dlerror's message is copied at once.
+    unsafe {
+        if !dlopen(c"libtorch_cuda.so".as_ptr(), RTLD_NOW | RTLD_GLOBAL).is_null() {
+            return Ok(());
+        }
+        let e = dlerror();
+        Err(if e.is_null() { "missing".to_string() } else { format!("missing ({})", CStr::from_ptr(e).to_string_lossy()) })
+    }
+}
+
+/// `12080` -> `12.8`: CUDA's version numbers as people write them.
+fn cuda_version(v: i64) -> String {
+    format!("{}.{}", v / 1000, (v % 1000) / 10)
+}
+
 /// Makes glibc keep freed blocks for reuse instead of giving them back to the kernel. An update
 /// allocates and frees dozens of 0.5 MB tensors; by default glibc maps each one fresh (or trims
 /// the heap after it is freed), so every update paid page faults on zero-filled pages: about a

@@ -3,6 +3,21 @@
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
+use serde::Serialize;
+
+/// What kind of individual a population slot holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Kind {
+    Rl,
+    Crossover,
+    Es,
+}
+
+impl Kind {
+    /// The kinds in the order a generation lists its individuals.
+    pub const ALL: [Kind; 3] = [Kind::Rl, Kind::Crossover, Kind::Es];
+}
 
 /// How many individuals of each kind a generation holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,20 +55,49 @@ impl Composition {
     pub fn total(&self) -> usize {
         self.rl + self.crossover + self.es
     }
-}
 
-/// `count` (seed, sign) noise draws in mirrored pairs `(s, +1), (s, -1)`, seeds taken in order
-/// from `next_seed`; an odd count ends with one unpaired `+1`.
-pub fn mirrored(count: usize, mut next_seed: impl FnMut() -> u64) -> Vec<(u64, f32)> {
-    let mut out = Vec::with_capacity(count);
-    while out.len() < count {
-        let seed = next_seed();
-        out.push((seed, 1.0));
-        if out.len() < count {
-            out.push((seed, -1.0));
+    /// How many individuals of `kind` the generation holds.
+    pub fn count(&self, kind: Kind) -> usize {
+        match kind {
+            Kind::Rl => self.rl,
+            Kind::Crossover => self.crossover,
+            Kind::Es => self.es,
         }
     }
-    out
+
+    /// Mirrored groups of `kind`: `ceil(count / 2)`, each one base vector and one noise seed.
+    /// For crossover, group `j` is the child `crossover(elite_j, ES mean)`.
+    pub fn groups(&self, kind: Kind) -> usize {
+        self.count(kind).div_ceil(2)
+    }
+
+    /// The individuals in task order (RL, crossover, ES). Within each kind they come in mirrored
+    /// pairs `(+eps_j, -eps_j)` on one base; an odd count ends with one lone `+eps`, which is
+    /// ranked like any other individual but enters no ES gradient (it has no mirror).
+    pub fn slots(&self) -> Vec<Slot> {
+        let mut out = Vec::with_capacity(self.total());
+        for kind in Kind::ALL {
+            let n = self.count(kind);
+            for i in 0..n {
+                let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+                out.push(Slot { kind, group: i / 2, sign, paired: i / 2 < n / 2 });
+            }
+        }
+        out
+    }
+}
+
+/// One individual's place in a generation: its kind, its mirrored group within the kind (one
+/// base vector, one noise seed and, by default, one episode seed), and its sign.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Slot {
+    pub kind: Kind,
+    /// The group's index within its kind.
+    pub group: usize,
+    /// `s_i`: `+1` or `-1` (a lone individual is `+1`).
+    pub sign: f32,
+    /// Whether its group holds both signs (only complete pairs enter the ES gradient).
+    pub paired: bool,
 }
 
 /// Rank of every individual, 1 = best fitness; ties go to the lower index (task id). NaN ranks last.
@@ -99,13 +143,28 @@ mod tests {
     }
 
     #[test]
-    fn mirrored_pairs_share_seeds_with_opposite_signs() {
-        let mut s = 100;
-        let draws = mirrored(5, || {
-            s += 1;
-            s
-        });
-        assert_eq!(draws, vec![(101, 1.0), (101, -1.0), (102, 1.0), (102, -1.0), (103, 1.0)]);
+    fn slots_pair_each_kind_and_leave_one_lone_individual_per_odd_kind() {
+        // N_ALL 10, N_RL 3: RL 3 (one pair + a lone one), crossover 4 (two pairs), ES 3.
+        let comp = Composition::new(10, 3, CROSSOVER_FRACTION).unwrap();
+        let slots = comp.slots();
+        let brief: Vec<(Kind, usize, f32, bool)> = slots.iter().map(|s| (s.kind, s.group, s.sign, s.paired)).collect();
+        use Kind::*;
+        assert_eq!(
+            brief,
+            vec![
+                (Rl, 0, 1.0, true),
+                (Rl, 0, -1.0, true),
+                (Rl, 1, 1.0, false),
+                (Crossover, 0, 1.0, true),
+                (Crossover, 0, -1.0, true),
+                (Crossover, 1, 1.0, true),
+                (Crossover, 1, -1.0, true),
+                (Es, 0, 1.0, true),
+                (Es, 0, -1.0, true),
+                (Es, 1, 1.0, false),
+            ]
+        );
+        assert_eq!((comp.groups(Rl), comp.groups(Crossover), comp.groups(Es)), (2, 2, 2));
     }
 
     #[test]

@@ -5,15 +5,19 @@
 //!   the actor's evaluation return).
 //! - Table 3: the cost of a run, mean over seeds: wall time, environment steps, SAC updates, and
 //!   each as a ratio to `esac` on the same task (where `esac` runs are given).
+//! - Unbiased returns: each run's SAC actor, ES mean and best individual over fresh episodes
+//!   (`eval.json`, see [`crate::outputs::evaluation`]), mean [min, max] over seeds, beside the
+//!   environment steps and SAC updates behind them.
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use serde_json::Value;
 
 use crate::config::Config;
+use crate::outputs::evaluation::{self, RunEvaluation};
+use crate::outputs::metrics::{field, read_rows};
 
 /// What a report needs of one run.
 #[derive(Clone, Debug, PartialEq)]
@@ -27,60 +31,8 @@ pub struct RunSummary {
     pub wall_time_s: f64,
     pub env_steps: f64,
     pub sac_updates: f64,
-}
-
-/// The run directories at or below `paths` (a run directory holds `config.toml` and
-/// `metrics.jsonl`), in path order.
-pub fn find_runs(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
-    fn walk(p: &Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
-        if p.join("metrics.jsonl").is_file() && p.join("config.toml").is_file() {
-            out.push(p.to_path_buf());
-            return Ok(());
-        }
-        if p.is_dir() {
-            let mut entries: Vec<PathBuf> = std::fs::read_dir(p)
-                .with_context(|| format!("cannot read {}", p.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|e| e.is_dir())
-                .collect();
-            entries.sort();
-            for e in entries {
-                walk(&e, out)?;
-            }
-        }
-        Ok(())
-    }
-    let mut out = Vec::new();
-    for p in paths {
-        anyhow::ensure!(p.exists(), "{} does not exist", p.display());
-        walk(p, &mut out)?;
-    }
-    anyhow::ensure!(!out.is_empty(), "no run directories (with config.toml and metrics.jsonl) under {paths:?}");
-    Ok(out)
-}
-
-/// The rows of a run's `metrics.jsonl`.
-pub fn read_rows(dir: &Path) -> anyhow::Result<Vec<serde_json::Map<String, Value>>> {
-    read_first_rows(dir, usize::MAX)
-}
-
-/// The first `n` rows of a run's `metrics.jsonl` (the lines after them are not read).
-pub fn read_first_rows(dir: &Path, n: usize) -> anyhow::Result<Vec<serde_json::Map<String, Value>>> {
-    let path = dir.join("metrics.jsonl");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    text.lines()
-        .take(n)
-        .enumerate()
-        .map(|(i, l)| match serde_json::from_str::<Value>(l) {
-            Ok(Value::Object(m)) => Ok(m),
-            _ => Err(anyhow::anyhow!("{} line {} is not a metrics row", path.display(), i + 1)),
-        })
-        .collect()
-}
-
-/// A number field of a metrics row.
-pub fn field(row: &serde_json::Map<String, Value>, key: &str) -> anyhow::Result<f64> {
-    row.get(key).and_then(Value::as_f64).with_context(|| format!("metrics row without a number {key:?}"))
+    /// The run's `eval.json`, if it covers every generation the run has.
+    pub evaluation: Option<RunEvaluation>,
 }
 
 /// Reads one run.
@@ -98,6 +50,7 @@ pub fn summarize(dir: &Path) -> anyhow::Result<RunSummary> {
         wall_time_s: field(last, "wall_time_s")?,
         env_steps: field(last, "env_steps")?,
         sac_updates: field(last, "sac_updates")?,
+        evaluation: evaluation::read(dir)?.filter(|e| e.generations == rows.len() as u64),
     })
 }
 
@@ -113,6 +66,9 @@ pub struct Cell {
     pub wall_time_s: f64,
     pub env_steps: f64,
     pub sac_updates: f64,
+    /// Per evaluated policy (`actor`, `mean`, `best`, `final`): (min, max, mean) over the seeds
+    /// of each run's mean return, and how many seeds had it.
+    pub evaluated: BTreeMap<String, (f64, f64, f64, usize)>,
 }
 
 /// Groups runs by (task, preset).
@@ -136,6 +92,25 @@ pub fn cells(runs: &[RunSummary]) -> Vec<Cell> {
                 wall_time_s: mean(|r| r.wall_time_s),
                 env_steps: mean(|r| r.env_steps),
                 sac_updates: mean(|r| r.sac_updates),
+                evaluated: {
+                    let mut by: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+                    for e in rs.iter().filter_map(|r| r.evaluation.as_ref()) {
+                        for (name, ret) in &e.policies {
+                            by.entry(name.clone()).or_default().push(ret.mean);
+                        }
+                    }
+                    by.into_iter()
+                        .map(|(name, v)| {
+                            let stats = (
+                                v.iter().cloned().fold(f64::INFINITY, f64::min),
+                                v.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+                                v.iter().sum::<f64>() / v.len() as f64,
+                                v.len(),
+                            );
+                            (name, stats)
+                        })
+                        .collect()
+                },
             }
         })
         .collect()
@@ -149,8 +124,17 @@ fn ratio(a: f64, b: Option<f64>) -> String {
     }
 }
 
-/// The tables as Markdown, and as CSV (Table 2 first, then Table 3).
-pub fn tables(cells: &[Cell]) -> (String, String, String) {
+/// The tables of [`tables`]: all of them as Markdown, and each as CSV.
+pub struct Tables {
+    pub markdown: String,
+    pub table2: String,
+    pub table3: String,
+    /// The unbiased returns (policies over fresh episodes).
+    pub evaluated: String,
+}
+
+/// The report's tables.
+pub fn tables(cells: &[Cell]) -> Tables {
     let mut md = String::new();
     let presets: Vec<&str> = {
         let mut p: Vec<&str> = cells.iter().map(|c| c.preset.as_str()).collect();
@@ -196,5 +180,46 @@ pub fn tables(cells: &[Cell]) -> (String, String, String) {
         writeln!(t2, "{},{},{},{},{},{}", c.env, c.preset, c.seeds, c.min, c.max, c.mean).unwrap();
         writeln!(t3, "{},{},{},{},{},{},{rt},{rs},{ru}", c.env, c.preset, c.seeds, c.wall_time_s, c.env_steps, c.sac_updates).unwrap();
     }
-    (md, t2, t3)
+    let names = [("actor", "SAC actor"), ("mean", "ES mean"), ("best", "best individual"), ("final", "final individual")];
+    writeln!(
+        md,
+        "\nUnbiased returns: each run's policies over fresh episodes (`eval.json`), mean [min, max] over seeds, \
+         with the paper's figure (last generation's best single episode) beside them\n"
+    )
+    .unwrap();
+    writeln!(md, "| task | preset | seeds | env steps | SAC updates | last-gen best | {} |", names.map(|n| n.1).join(" | ")).unwrap();
+    writeln!(md, "|---|---|---|---|---|---|{}", "---|".repeat(names.len())).unwrap();
+    let mut te = String::from("task,preset,seeds,env_steps,sac_updates,last_gen_best_mean,policy,evaluated_seeds,min,max,mean\n");
+    for c in cells {
+        let cols: Vec<String> = names
+            .iter()
+            .map(|(k, _)| c.evaluated.get(*k).map_or(String::new(), |(min, max, mean, n)| format!("{mean:.1} [{min:.1}, {max:.1}] ({n})")))
+            .collect();
+        writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {:.1} [{:.1}, {:.1}] | {} |",
+            c.env,
+            c.preset,
+            c.seeds,
+            si(c.env_steps),
+            si(c.sac_updates),
+            c.mean,
+            c.min,
+            c.max,
+            cols.join(" | ")
+        )
+        .unwrap();
+        for (k, (min, max, mean, n)) in &c.evaluated {
+            writeln!(te, "{},{},{},{},{},{},{k},{n},{min},{max},{mean}", c.env, c.preset, c.seeds, c.env_steps, c.sac_updates, c.mean).unwrap();
+        }
+    }
+    Tables { markdown: md, table2: t2, table3: t3, evaluated: te }
+}
+
+/// A count with an SI suffix: `950`, `12.5k`, `1.1M`.
+pub fn si(v: f64) -> String {
+    let a = v.abs();
+    let (x, suffix) = if a >= 1e9 { (v / 1e9, "G") } else if a >= 1e6 { (v / 1e6, "M") } else if a >= 1e3 { (v / 1e3, "k") } else { (v, "") };
+    let text = if suffix.is_empty() || x.abs() >= 100.0 { format!("{x:.0}") } else { format!("{x:.1}") };
+    format!("{}{suffix}", text.strip_suffix(".0").unwrap_or(&text))
 }

@@ -11,6 +11,7 @@
 //! whatever the number of workers and the order in which results arrive.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet, VecDeque};
+use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -27,7 +28,11 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use crate::evaluator::{Batch, EvalTask, Evaluator, WireCounters};
+use crate::runtime::evaluator::{Batch, EvalTask, Evaluator, WireCounters};
+
+/// How long a learner told to stop waits for a worker to come back before it runs the episodes
+/// in flight itself.
+const STOP_GRACE: Duration = Duration::from_secs(2);
 
 /// A task refused this many times fails its batch (and the run, with the workers' reasons).
 const MAX_TRIES: u32 = 5;
@@ -41,6 +46,8 @@ enum Event {
     /// A message on the run's result keys.
     Result(String, Vec<u8>),
     Submit { batch: u64, specs: Vec<TaskSpec>, done: Sender<anyhow::Result<Vec<Rollout>>> },
+    /// The learner ran the batch itself: forget its tasks.
+    Cancel(u64),
     Stop,
 }
 
@@ -65,7 +72,10 @@ pub struct Cluster {
     _blob_server: zenoh::query::Queryable<()>,
     /// Whether dropping this evaluator closes the session.
     owns_session: bool,
-    waiting: HashMap<u64, Receiver<anyhow::Result<Vec<Rollout>>>>,
+    /// The MJCF assets, for the episodes the learner runs itself when it stops with no worker.
+    assets: Option<PathBuf>,
+    /// Submitted batches: where their results come, and their tasks.
+    waiting: HashMap<u64, (Receiver<anyhow::Result<Vec<Rollout>>>, Vec<EvalTask>)>,
     next_batch: u64,
     next_task: u64,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
@@ -74,16 +84,17 @@ pub struct Cluster {
 impl Cluster {
     /// Opens the learner's session with `zenoh` and starts serving; rollouts are of `task` with
     /// policies of `layout`; a task unanswered after `task_timeout` goes to another worker.
-    pub fn new(zenoh: zenoh::Config, task: Task, layout: PolicyLayout, task_timeout: Duration) -> anyhow::Result<Self> {
+    pub fn new(zenoh: zenoh::Config, task: Task, layout: PolicyLayout, task_timeout: Duration, assets: Option<PathBuf>) -> anyhow::Result<Self> {
         let session = open(zenoh)?;
-        let mut c = Cluster::on_session(&session, task, layout, task_timeout)?;
+        let mut c = Cluster::on_session(&session, task, layout, task_timeout, assets)?;
         c.owns_session = true;
         Ok(c)
     }
 
     /// An evaluator of its own run on an open `session` (several runs may share one session and
-    /// its workers: an experiment grid).
-    pub fn on_session(session: &Session, task: Task, layout: PolicyLayout, task_timeout: Duration) -> anyhow::Result<Self> {
+    /// its workers: an experiment grid). With `assets`, a learner told to stop while no worker is
+    /// connected finishes the generation in flight on its own cores (see [`Evaluator::collect`]).
+    pub fn on_session(session: &Session, task: Task, layout: PolicyLayout, task_timeout: Duration, assets: Option<PathBuf>) -> anyhow::Result<Self> {
         let session = session.clone();
         let run = aerl_worker::session::fresh_id('r');
         let shared = Arc::new(Shared { counters: Mutex::default(), slots: Mutex::new(0), blobs: Mutex::default() });
@@ -155,6 +166,7 @@ impl Cluster {
             dispatcher: Some(dispatcher),
             _blob_server: blob_server,
             owns_session: false,
+            assets,
             waiting: HashMap::new(),
             next_batch: 0,
             next_task: 0,
@@ -226,13 +238,39 @@ impl Evaluator for Cluster {
         self.events
             .send(Event::Submit { batch: self.next_batch, specs, done })
             .map_err(|_| anyhow::anyhow!("the dispatcher thread has stopped"))?;
-        self.waiting.insert(self.next_batch, wait);
+        self.waiting.insert(self.next_batch, (wait, tasks));
         Ok(Batch(self.next_batch))
     }
 
+    /// Waits for the batch's results. When the learner is told to stop (SIGTERM) while no worker
+    /// is connected (an orchestrator stopping the workers first), it runs the batch's episodes on
+    /// its own cores after [`STOP_GRACE`], so that the generation ends and the run checkpoints:
+    /// results depend only on their task, so the run is the same.
     fn collect(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>> {
-        let wait = self.waiting.remove(&batch.0).with_context(|| format!("batch {} was never submitted", batch.0))?;
-        wait.recv().map_err(|_| anyhow::anyhow!("the dispatcher thread has stopped"))?
+        let (wait, tasks) = self.waiting.remove(&batch.0).with_context(|| format!("batch {} was never submitted", batch.0))?;
+        let mut alone_since: Option<Instant> = None;
+        loop {
+            match wait.recv_timeout(Duration::from_millis(100)) {
+                Ok(result) => return result,
+                Err(RecvTimeoutError::Disconnected) => anyhow::bail!("the dispatcher thread has stopped"),
+                Err(RecvTimeoutError::Timeout) => {}
+            }
+            let alone = aerl_worker::signals::stop_requested() && self.slots() == 0;
+            let Some(assets) = self.assets.as_ref().filter(|_| alone) else {
+                alone_since = None;
+                continue;
+            };
+            if alone_since.get_or_insert_with(Instant::now).elapsed() < STOP_GRACE {
+                continue;
+            }
+            warn!(
+                episodes = tasks.len(),
+                "stopping with no worker connected: the learner runs this generation's last episodes itself, then checkpoints"
+            );
+            let _ = self.events.send(Event::Cancel(batch.0));
+            let mut here = crate::runtime::evaluator::InProcess::new(self.task, self.layout, assets, 0)?;
+            return here.evaluate(tasks);
+        }
     }
 
     fn slots(&self) -> usize {
@@ -327,6 +365,7 @@ impl Dispatcher {
                 Ok(Event::Liveliness(kind, key)) => self.on_liveliness(kind, &key),
                 Ok(Event::Result(key, bytes)) => self.on_result(&key, &bytes),
                 Ok(Event::Submit { batch, specs, done }) => self.on_submit(batch, specs, done),
+                Ok(Event::Cancel(batch)) => self.on_cancel(batch),
                 Err(RecvTimeoutError::Timeout) => {}
             }
             self.expire(Instant::now());
@@ -420,6 +459,19 @@ impl Dispatcher {
             self.tasks.insert(spec.id, Pending { spec, bytes, batch, index, sent_to: BTreeSet::new(), queued: true, tries: 0 });
         }
         self.batches.insert(batch, BatchState { results: vec![None; n], left: n, done });
+    }
+
+    /// Forgets the tasks of `batch` (their late results count as duplicates).
+    fn on_cancel(&mut self, batch: u64) {
+        let ids: Vec<u64> = self.tasks.iter().filter(|(_, p)| p.batch == batch).map(|(&id, _)| id).collect();
+        for id in ids {
+            let p = self.tasks.remove(&id).unwrap();
+            self.release_blob(p.spec.blob);
+            for w in self.workers.values_mut() {
+                w.running.remove(&id);
+            }
+        }
+        self.batches.remove(&batch);
     }
 
     fn on_result(&mut self, key: &str, bytes: &[u8]) {

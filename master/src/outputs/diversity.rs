@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView, serialize_to_file};
 
-use crate::trainer::Kind;
+use crate::algo::population::Kind;
 
 /// One individual's snapshot.
 #[derive(Clone, Debug, PartialEq)]

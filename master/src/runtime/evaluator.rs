@@ -1,6 +1,6 @@
 //! Where rollouts run, behind one trait so that the algorithm does not know how: batches are
 //! submitted, then collected, so that an evaluator with its own workers (the Zenoh one in
-//! [`crate::cluster`]) runs them while the learner trains SAC. The in-process evaluator here
+//! [`crate::runtime::cluster`]) runs them while the learner trains SAC. The in-process evaluator here
 //! runs worker rollouts on this process's threads when a batch is collected.
 
 use std::collections::HashMap;

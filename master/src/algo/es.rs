@@ -6,7 +6,7 @@ use std::collections::HashMap;
 
 use aerl_proto::noise::fill_standard_normal;
 
-use crate::population::ranks;
+use crate::algo::population::ranks;
 
 /// Centered ranks `u_i` in [-0.5, 0.5]: the best individual gets 0.5, the worst -0.5, evenly
 /// spaced in between (ties by task id, as [`ranks`]). A single individual gets 0.
@@ -164,13 +164,7 @@ mod tests {
         let start = f(&theta);
         let mut x = vec![0f32; dim];
         for generation in 0..300u64 {
-            let draws: Vec<(u64, f32)> = crate::population::mirrored(n, {
-                let mut s = generation * 1000;
-                move || {
-                    s += 1;
-                    s
-                }
-            });
+            let draws: Vec<(u64, f32)> = (0..n as u64).map(|i| (generation * 1000 + i / 2, if i % 2 == 0 { 1.0 } else { -1.0 })).collect();
             let fit: Vec<f64> = draws
                 .iter()
                 .map(|&(seed, sign)| {

@@ -11,13 +11,80 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use serde::Serialize;
 use serde_json::Value;
 use syntaxdot_summary::SummaryWriter;
 
-use crate::trainer::Row;
+
+/// Fields of a [`Row`] that depend on where and when rollouts ran (clock, workers, wire), not
+/// on the algorithm: two runs of one config agree on every other field, bit for bit.
+pub const RUNTIME_FIELDS: [&str; 14] = [
+    "wall_time_s",
+    "learner_s",
+    "workers",
+    "bytes_out",
+    "bytes_in",
+    "reissued",
+    "duplicates",
+    "worker_busy_s",
+    "rejected_malformed",
+    "rejected_oversized",
+    "rejected_version",
+    "rejected_run",
+    "rejected_unknown_task",
+    "rejected_invalid",
+];
+
+/// One metrics row per generation (SPEC section 6).
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    pub generation: u64,
+    /// Environment steps simulated so far, all rollouts (population, exploration, evaluation).
+    pub env_steps: u64,
+    /// Of which evaluation episodes of the SAC actor (`sac` preset).
+    pub eval_steps: u64,
+    pub sac_updates: u64,
+    pub best_fitness: f64,
+    pub worst_fitness: f64,
+    pub mean_fitness: f64,
+    /// Fitness of every individual in task order (`sac`: the evaluation returns).
+    pub fitness: Vec<f64>,
+    /// Rank of every individual, 1 = best.
+    pub ranks: Vec<usize>,
+    /// `N_RL` of this generation.
+    pub n_rl: usize,
+    /// `RL_Flag` after this generation's decision.
+    pub rl_flag: u32,
+    pub sac_phase: bool,
+    /// `lambda` this generation was mutated with.
+    pub lambda: f64,
+    pub alpha: f64,
+    /// SAC updates this generation's phase ran (with catch-up, those of every generation since
+    /// the previous phase).
+    pub phase_updates: u64,
+    /// Mean losses over this generation's updates (0 without updates).
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    /// The temperature's loss, `-log alpha * (log pi + target entropy)`.
+    pub alpha_loss: f64,
+    /// Mean `D(phi_RL, phi_best)` over the directed updates of this generation.
+    pub direction: f64,
+    /// Updates of this generation that carried the direction term (the first `direction_steps`).
+    pub directed_updates: u64,
+    pub wall_time_s: f64,
+    /// Seconds the workers waited on the learner this generation: from the population's last
+    /// result to the next generation's first tasks (ranking, ES update, elites, composition);
+    /// for `sac`, the updates.
+    pub learner_s: f64,
+    /// Rollout slots of the evaluator (worker slots, or in-process threads).
+    pub workers: usize,
+    /// Wire counters of the evaluator, cumulative (all zero in-process).
+    #[serde(flatten)]
+    pub wire: crate::runtime::evaluator::WireCounters,
+}
 
 /// Scalars written to TensorBoard: `(tag, row field)`.
-pub const TENSORBOARD_TAGS: [(&str, &str); 16] = [
+pub const TENSORBOARD_TAGS: [(&str, &str); 18] = [
     ("fitness/best", "best_fitness"),
     ("fitness/mean", "mean_fitness"),
     ("fitness/worst", "worst_fitness"),
@@ -28,6 +95,8 @@ pub const TENSORBOARD_TAGS: [(&str, &str); 16] = [
     ("sac/alpha", "alpha"),
     ("sac/critic_loss", "critic_loss"),
     ("sac/actor_loss", "actor_loss"),
+    ("sac/alpha_loss", "alpha_loss"),
+    ("sac/phase_updates", "phase_updates"),
     ("sac/direction", "direction"),
     ("progress/env_steps", "env_steps"),
     ("progress/sac_updates", "sac_updates"),
@@ -90,7 +159,7 @@ impl Metrics {
     pub fn resume(dir: &Path, generations: u64) -> anyhow::Result<Self> {
         let path = dir.join("metrics.jsonl");
         // Only the kept rows are parsed: a line cut short by a crash lies beyond them.
-        let kept = crate::report::read_first_rows(dir, generations as usize)?;
+        let kept = read_first_rows(dir, generations as usize)?;
         anyhow::ensure!(
             kept.len() as u64 == generations,
             "{} holds {} rows but the checkpoint is at generation {generations}",
@@ -129,4 +198,28 @@ impl Metrics {
         }
         Ok(())
     }
+}
+
+/// The rows of a run's `metrics.jsonl`.
+pub fn read_rows(dir: &Path) -> anyhow::Result<Vec<serde_json::Map<String, Value>>> {
+    read_first_rows(dir, usize::MAX)
+}
+
+/// The first `n` rows of a run's `metrics.jsonl` (the lines after them are not read).
+pub fn read_first_rows(dir: &Path, n: usize) -> anyhow::Result<Vec<serde_json::Map<String, Value>>> {
+    let path = dir.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    text.lines()
+        .take(n)
+        .enumerate()
+        .map(|(i, l)| match serde_json::from_str::<Value>(l) {
+            Ok(Value::Object(m)) => Ok(m),
+            _ => Err(anyhow::anyhow!("{} line {} is not a metrics row", path.display(), i + 1)),
+        })
+        .collect()
+}
+
+/// A number field of a metrics row.
+pub fn field(row: &serde_json::Map<String, Value>, key: &str) -> anyhow::Result<f64> {
+    row.get(key).and_then(Value::as_f64).with_context(|| format!("metrics row without a number {key:?}"))
 }

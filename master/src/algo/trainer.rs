@@ -21,18 +21,16 @@ use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::{NoiseRng, derive_seed};
 use aerl_worker::{Mode, Rollout, Task};
 use anyhow::Context;
-use serde::Serialize;
-use tch::Device;
 
-use crate::adaptive::Adaptive;
+use crate::algo::adaptive::Adaptive;
 use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
-use crate::metrics::Metrics;
-use crate::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
-use crate::evaluator::{Batch, EvalTask, Evaluator};
-use crate::population::{Composition, crossover, mirrored, ranks};
-use crate::replay::Replay;
-use crate::sac::{Direction, Sac, SacParams, UpdateStats};
-use crate::schedule::mutation_rate;
+use crate::outputs::metrics::{Metrics, Row};
+use crate::algo::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
+use crate::runtime::evaluator::{Batch, EvalTask, Evaluator};
+use crate::algo::population::{Composition, Kind, Slot, crossover, ranks};
+use crate::algo::replay::Replay;
+use crate::algo::sac::{Direction, Sac, SacParams, UpdateStats};
+use crate::algo::schedule::mutation_rate;
 
 /// Streams of the run seed (`derive_seed(seed, stream)`), one per use, so that adding draws to
 /// one never shifts another.
@@ -46,78 +44,8 @@ mod stream {
     pub const EXPLORE: u64 = 7;
 }
 
-/// What kind of individual a population slot holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Kind {
-    Rl,
-    Crossover,
-    Es,
-}
-
-/// Fields of a [`Row`] that depend on where and when rollouts ran (clock, workers, wire), not
-/// on the algorithm: two runs of one config agree on every other field, bit for bit.
-pub const RUNTIME_FIELDS: [&str; 14] = [
-    "wall_time_s",
-    "learner_s",
-    "workers",
-    "bytes_out",
-    "bytes_in",
-    "reissued",
-    "duplicates",
-    "worker_busy_s",
-    "rejected_malformed",
-    "rejected_oversized",
-    "rejected_version",
-    "rejected_run",
-    "rejected_unknown_task",
-    "rejected_invalid",
-];
-
-/// One metrics row per generation (SPEC section 6).
-#[derive(Clone, Debug, Serialize)]
-pub struct Row {
-    pub generation: u64,
-    /// Environment steps simulated so far, all rollouts (population, exploration, evaluation).
-    pub env_steps: u64,
-    /// Of which evaluation episodes of the SAC actor (`sac` preset).
-    pub eval_steps: u64,
-    pub sac_updates: u64,
-    pub best_fitness: f64,
-    pub worst_fitness: f64,
-    pub mean_fitness: f64,
-    /// Fitness of every individual in task order (`sac`: the evaluation returns).
-    pub fitness: Vec<f64>,
-    /// Rank of every individual, 1 = best.
-    pub ranks: Vec<usize>,
-    /// `N_RL` of this generation.
-    pub n_rl: usize,
-    /// `RL_Flag` after this generation's decision.
-    pub rl_flag: u32,
-    pub sac_phase: bool,
-    /// `lambda` this generation was mutated with.
-    pub lambda: f64,
-    pub alpha: f64,
-    pub critic_loss: f64,
-    pub actor_loss: f64,
-    /// Mean `D(phi_RL, phi_best)` over the directed updates of this generation.
-    pub direction: f64,
-    /// Updates of this generation that carried the direction term (the first `direction_steps`).
-    pub directed_updates: u64,
-    pub wall_time_s: f64,
-    /// Seconds the workers waited on the learner this generation: from the population's last
-    /// result to the next generation's first tasks (ranking, ES update, elites, composition);
-    /// for `sac`, the updates.
-    pub learner_s: f64,
-    /// Rollout slots of the evaluator (worker slots, or in-process threads).
-    pub workers: usize,
-    /// Wire counters of the evaluator, cumulative (all zero in-process).
-    #[serde(flatten)]
-    pub wire: crate::evaluator::WireCounters,
-}
-
 /// Everything a checkpoint holds: with the run's config, the run continues exactly from here.
-#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct TrainerState {
     pub generation: u64,
     pub env_steps: u64,
@@ -136,8 +64,8 @@ pub struct TrainerState {
     pub explore_rng: NoiseRng,
     pub best: Option<(f64, Vec<f32>)>,
     pub last_best: Vec<f32>,
-    pub sac: Option<crate::sac::SacState>,
-    pub replay: Option<crate::replay::ReplayState>,
+    pub sac: Option<crate::algo::sac::SacState>,
+    pub replay: Option<crate::algo::replay::ReplayState>,
 }
 
 /// The learner's whole state and the loop.
@@ -176,17 +104,12 @@ pub struct Trainer<E: Evaluator> {
 
 impl<E: Evaluator> Trainer<E> {
     /// A trainer for `cfg` (validated here) on `evaluator`; with `run_dir` it writes the resolved
-    /// config, the metrics (see [`crate::metrics`]) and the policies there.
+    /// config, the metrics (see [`crate::outputs::metrics`]) and the policies there.
     pub fn new(cfg: Config, evaluator: E, run_dir: Option<&Path>) -> anyhow::Result<Self> {
         cfg.validate()?;
         let layout = cfg.layout()?;
-        let device = match cfg.device.as_str() {
-            "cpu" => Device::Cpu,
-            "cuda" if !tch::Cuda::is_available() => anyhow::bail!("device = \"cuda\" but no CUDA device is available"),
-            "cuda" => Device::Cuda(0),
-            _ => Device::cuda_if_available(),
-        };
         let sac = if cfg.uses_sac() {
+            let device = crate::algo::sac::select_device(&cfg.device)?;
             let params = SacParams { lr: cfg.beta_rl, gamma: cfg.gamma, tau: cfg.tau, direction: cfg.direction, kappa: cfg.kappa };
             Some(Sac::new(layout, params, device, derive_seed(cfg.seed, stream::NETWORKS))?)
         } else {
@@ -246,10 +169,10 @@ impl<E: Evaluator> Trainer<E> {
     }
 
     /// Continues the run in `run_dir` from `state`, read from `checkpoint` (see
-    /// [`crate::checkpoint::read`], which checks it against the run's config): the config is the
+    /// [`crate::outputs::checkpoint::read`], which checks it against the run's config): the config is the
     /// run's `config.toml`, and `metrics.jsonl` is cut back to the checkpoint's generation.
     pub fn resume(evaluator: E, run_dir: &Path, state: TrainerState, checkpoint: &Path) -> anyhow::Result<Self> {
-        let (cfg, _) = run_config(run_dir)?;
+        let (cfg, _) = crate::outputs::run_config(run_dir)?;
         let mut t = Trainer::new(cfg, evaluator, None)?;
         t.restore(state)?;
         // Keep the rows of the generations the checkpoint holds; later rows are recomputed.
@@ -315,11 +238,14 @@ impl<E: Evaluator> Trainer<E> {
         Ok(())
     }
 
-    /// Writes a checkpoint of the current state into the run directory.
+    /// Writes a checkpoint of the current state into the run directory, and the policies as
+    /// they are now (see [`Trainer::write_policies`]).
     pub fn checkpoint(&self) -> anyhow::Result<Option<PathBuf>> {
         let Some(dir) = &self.run_dir else { return Ok(None) };
-        let (_, hash) = run_config(dir)?;
-        Ok(Some(crate::checkpoint::write(dir, self.generation, hash, &self.state())?))
+        let (_, hash) = crate::outputs::run_config(dir)?;
+        let path = crate::outputs::checkpoint::write(dir, self.generation, hash, &self.state())?;
+        self.write_policies()?;
+        Ok(Some(path))
     }
 
     /// Generations done.
@@ -357,7 +283,6 @@ impl<E: Evaluator> Trainer<E> {
             let every = self.cfg.checkpoint_every;
             if aerl_worker::signals::stop_requested() {
                 self.checkpoint()?;
-                self.write_policies()?;
                 return Ok(false);
             }
             if every > 0 && self.generation % every == 0 && self.generation < self.cfg.generations {
@@ -365,7 +290,6 @@ impl<E: Evaluator> Trainer<E> {
             }
         }
         self.checkpoint()?;
-        self.write_policies()?;
         Ok(true)
     }
 
@@ -398,6 +322,10 @@ impl<E: Evaluator> Trainer<E> {
     /// Composes the population of the coming generation (`N_RL` as decided, the elites and ES
     /// mean as updated) and submits its ES and crossover individuals at once: they do not depend
     /// on the SAC phase. The RL individuals get the actor's parameters when the generation starts.
+    ///
+    /// Each mirrored group (see [`Composition::slots`]) has one base vector, one noise seed and
+    /// (with `shared_episode_seed`) one episode seed, so that a pair's `(u+ - u-) eps` is a
+    /// finite difference around its base. Crossover group `j` is `crossover(elite_j, ES mean)`.
     fn compose(&mut self) -> anyhow::Result<Composed> {
         let streams_before = [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()];
         let cfg = &self.cfg;
@@ -405,48 +333,49 @@ impl<E: Evaluator> Trainer<E> {
         let lambda = self.lambda as f32;
         let record = self.sac.is_some() && cfg.replay_source == ReplaySource::All;
         let n = self.layout.individual_len();
-        // Bases: the SAC actor's individual (filled in later), crossover children, the ES mean.
+        // The groups of each kind: base (the RL ones are filled in later), noise seed, episode seed.
         let mean: Arc<[f32]> = Arc::from(self.mean.as_slice());
-        let mut bases: Vec<Arc<[f32]>> = Vec::with_capacity(comp.total());
-        bases.extend((0..comp.rl).map(|_| mean.clone()));
-        for k in 0..comp.crossover {
-            // Generation 0 has no elites yet: its crossover individuals start from the mean.
-            let child = match self.elites.get(k) {
-                Some(elite) => {
-                    let mut c = vec![0f32; n];
-                    crossover(&self.layout, elite, &self.mean, &mut self.cx_rng, &mut c);
-                    Arc::from(c)
+        let mut groups: Vec<Vec<(Arc<[f32]>, u64, u64)>> = Vec::with_capacity(3);
+        for kind in Kind::ALL {
+            let mut of_kind = Vec::with_capacity(comp.groups(kind));
+            for j in 0..comp.groups(kind) {
+                let base = match (kind, self.elites.get(j)) {
+                    (Kind::Crossover, Some(elite)) => {
+                        let mut child = vec![0f32; n];
+                        crossover(&self.layout, elite, &self.mean, &mut self.cx_rng, &mut child);
+                        Arc::from(child)
+                    }
+                    // Generation 0 has no elites yet: its crossover individuals start from the mean.
+                    _ => mean.clone(),
+                };
+                of_kind.push((base, self.noise_rng.next_u64(), self.env_rng.next_u64()));
+            }
+            groups.push(of_kind);
+        }
+        let slots = comp.slots();
+        let tasks: Vec<EvalTask> = slots
+            .iter()
+            .map(|slot| {
+                let (blob, noise_seed, pair_env_seed) = &groups[slot.kind as usize][slot.group];
+                // Without a shared episode seed, the `-eps` half of a pair draws its own.
+                let own = !cfg.shared_episode_seed && slot.sign < 0.0;
+                EvalTask {
+                    blob: blob.clone(),
+                    noise_seed: *noise_seed,
+                    sign: slot.sign,
+                    lambda,
+                    mode: Mode::Deterministic,
+                    env_seed: if own { self.env_rng.next_u64() } else { *pair_env_seed },
+                    record,
                 }
-                None => mean.clone(),
-            };
-            bases.push(child);
-        }
-        bases.extend((0..comp.es).map(|_| mean.clone()));
-        // Noise: mirrored pairs within each kind.
-        let mut draws = Vec::with_capacity(bases.len());
-        for count in [comp.rl, comp.crossover, comp.es] {
-            let rng = &mut self.noise_rng;
-            draws.extend(mirrored(count, || rng.next_u64()));
-        }
-        let tasks: Vec<EvalTask> = bases
-            .into_iter()
-            .zip(&draws)
-            .map(|(blob, &(noise_seed, sign))| EvalTask {
-                blob,
-                noise_seed,
-                sign,
-                lambda,
-                mode: Mode::Deterministic,
-                env_seed: self.env_rng.next_u64(),
-                record,
             })
             .collect();
         let rest = self.evaluator.submit(tasks[comp.rl..].to_vec())?;
-        Ok(Composed { comp, tasks, rest, streams_before })
+        Ok(Composed { comp, slots, tasks, rest, streams_before })
     }
 
     fn population_generation(&mut self) -> anyhow::Result<Row> {
-        let Composed { comp, mut tasks, rest, .. } = match self.pending.take() {
+        let Composed { comp, slots, mut tasks, rest, .. } = match self.pending.take() {
             Some(p) => p,
             None => self.compose()?,
         };
@@ -475,11 +404,9 @@ impl<E: Evaluator> Trainer<E> {
         let every = self.cfg.diversity_every;
         if let (Some(dir), true) = (&self.run_dir, every > 0 && self.generation % every == 0) {
             let fc1 = self.layout.fc1();
-            let kinds: Vec<Kind> = (0..tasks.len())
-                .map(|i| if i < comp.rl { Kind::Rl } else if i < comp.rl + comp.crossover { Kind::Crossover } else { Kind::Es })
-                .collect();
+            let kinds: Vec<Kind> = slots.iter().map(|s| s.kind).collect();
             let rows: Vec<Vec<f32>> = (0..tasks.len()).map(|i| exact(i)[fc1.offset..fc1.bias_offset()].to_vec()).collect();
-            crate::diversity::write(dir, self.generation, &kinds, &rows)?;
+            crate::outputs::diversity::write(dir, self.generation, &kinds, &rows)?;
         }
         let mut order: Vec<usize> = (0..fitness.len()).collect();
         order.sort_by_key(|&i| rank[i]);
@@ -489,7 +416,9 @@ impl<E: Evaluator> Trainer<E> {
             self.best = Some((fitness[best_i], self.last_best.clone()));
         }
 
-        // The adaptive module: Eq. 6, then the external control with RL_Flag.
+        // The adaptive module: Eq. 6, then the external control with RL_Flag. A phase owes the
+        // updates of every generation since the last one: RL_Flag of them were skipped, plus this one.
+        let generations_owed = self.rl_flag as u64 + 1;
         let rl_ranks: Vec<usize> = (0..comp.rl).map(|i| rank[i]).collect();
         let (n_rl_next, sac_phase) = if self.sac.is_none() {
             (0, false)
@@ -509,11 +438,11 @@ impl<E: Evaluator> Trainer<E> {
         } else {
             (self.n_rl, true)
         };
-        // ES update over all evaluated individuals (or the ES ones only).
-        let members: Vec<usize> = match self.cfg.es_gradient {
-            EsGradientOver::All => (0..tasks.len()).collect(),
-            EsGradientOver::Es => (comp.rl + comp.crossover..tasks.len()).collect(),
-        };
+        // ES update over the complete mirrored pairs of all individuals (or of the ES ones only):
+        // a lone individual has no mirror, so its `u eps` would measure its base, not a slope.
+        let members: Vec<usize> = (0..tasks.len())
+            .filter(|&i| slots[i].paired && (self.cfg.es_gradient == EsGradientOver::All || slots[i].kind == Kind::Es))
+            .collect();
         let u = centered_ranks(&members.iter().map(|&i| fitness[i]).collect::<Vec<_>>());
         let members: Vec<Member> = members
             .iter()
@@ -524,8 +453,8 @@ impl<E: Evaluator> Trainer<E> {
             let g = gradient(&members, self.lambda, &noise);
             self.es_adam.ascend(&mut self.mean, &g);
         }
-        let n_cx = (self.cfg.crossover_fraction * self.cfg.n_all as f64).round() as usize;
-        self.elites = order.iter().take(n_cx).map(|&i| exact(i)).collect();
+        // The elites: the top individuals, one per crossover child of the next generation.
+        self.elites = order.iter().take(comp.groups(Kind::Crossover)).map(|&i| exact(i)).collect();
         self.update_lambda(&u);
         let row_n_rl = self.n_rl;
         self.n_rl = n_rl_next;
@@ -538,7 +467,7 @@ impl<E: Evaluator> Trainer<E> {
         }
         let learner_s = results_in.elapsed().as_secs_f64();
         let stats = match explore {
-            Some(batch) => self.train(batch)?,
+            Some(batch) => self.train(batch, if self.cfg.sac_catch_up { generations_owed } else { 1 })?,
             None => PhaseStats::default(),
         };
         Ok(Row { learner_s, ..self.row(fitness, rank, row_n_rl, sac_phase, stats) })
@@ -548,18 +477,10 @@ impl<E: Evaluator> Trainer<E> {
     /// evaluation of the actor.
     fn sac_generation(&mut self) -> anyhow::Result<Row> {
         let batch = self.explore()?;
-        let stats = self.train(batch)?;
+        let stats = self.train(batch, 1)?;
         let blob: Arc<[f32]> = Arc::from(&self.sac.as_ref().unwrap().actor_blob()[..self.layout.individual_len()]);
         let tasks: Vec<EvalTask> = (0..self.cfg.eval_episodes)
-            .map(|_| EvalTask {
-                blob: blob.clone(),
-                noise_seed: 0,
-                sign: 1.0,
-                lambda: 0.0,
-                mode: Mode::Deterministic,
-                env_seed: self.env_rng.next_u64(),
-                record: false,
-            })
+            .map(|_| EvalTask::unmutated(blob.clone(), Mode::Deterministic, self.env_rng.next_u64(), false))
             .collect();
         let out = self.evaluator.evaluate(tasks)?;
         let steps: u64 = out.iter().map(|r| r.steps as u64).sum();
@@ -582,26 +503,19 @@ impl<E: Evaluator> Trainer<E> {
         let mode = if replay_len < self.cfg.start_steps { Mode::Random } else { Mode::Stochastic };
         let blob: Arc<[f32]> = Arc::from(self.sac.as_ref().unwrap().actor_blob());
         let tasks: Vec<EvalTask> = (0..self.cfg.sac_explore_episodes)
-            .map(|_| EvalTask {
-                blob: blob.clone(),
-                noise_seed: 0,
-                sign: 1.0,
-                lambda: 0.0,
-                mode,
-                env_seed: self.explore_rng.next_u64(),
-                record: true,
-            })
+            .map(|_| EvalTask::unmutated(blob.clone(), mode, self.explore_rng.next_u64(), true))
             .collect();
         self.evaluator.submit(tasks)
     }
 
     /// The rest of a SAC phase: collects the exploration episodes, then runs
-    /// `sac_updates_per_phase` updates (0: one per exploration step) once the replay holds
-    /// `start_steps` transitions, the first `direction_steps` of them directed towards this
-    /// generation's best individual.
-    fn train(&mut self, exploration: Batch) -> anyhow::Result<PhaseStats> {
+    /// `generations_owed x sac_updates_per_phase` updates (0: one per exploration step) once the
+    /// replay holds `start_steps` transitions, the first `direction_steps` of them directed
+    /// towards this generation's best individual.
+    fn train(&mut self, exploration: Batch, generations_owed: u64) -> anyhow::Result<PhaseStats> {
         let explored: u64 = self.collect(exploration, true)?.iter().map(|r| r.steps as u64).sum();
-        let updates = if self.cfg.sac_updates_per_phase == 0 { explored } else { self.cfg.sac_updates_per_phase };
+        let updates =
+            if self.cfg.sac_updates_per_phase == 0 { explored } else { generations_owed * self.cfg.sac_updates_per_phase };
         let mut stats = PhaseStats::default();
         if self.replay.as_ref().unwrap().len() < self.cfg.start_steps {
             return Ok(stats);
@@ -661,8 +575,10 @@ impl<E: Evaluator> Trainer<E> {
             sac_phase,
             lambda: self.lambda,
             alpha: self.sac.as_ref().map_or(0.0, Sac::alpha),
+            phase_updates: s.updates,
             critic_loss: s.mean(s.critic),
             actor_loss: s.mean(s.actor),
+            alpha_loss: s.mean(s.alpha),
             direction: if s.directed == 0 { 0.0 } else { s.direction / s.directed as f64 },
             directed_updates: s.directed,
             wall_time_s: 0.0,
@@ -672,13 +588,23 @@ impl<E: Evaluator> Trainer<E> {
         }
     }
 
-    /// Writes `final_policy.safetensors` (the latest generation's best individual; the actor's
-    /// individual for `sac`) and `best_policy.safetensors` (the best individual seen).
+    /// Writes the run's policies (each an individual: trunk + mean head, `tanh(mean)` actions):
+    /// - `final_policy.safetensors`: the latest generation's best individual (`sac`: the actor's);
+    /// - `best_policy.safetensors`: the best individual seen (by its one training episode);
+    /// - `actor_policy.safetensors`: the SAC actor's deterministic policy (presets with SAC);
+    /// - `mean_policy.safetensors`: the ES mean, unmutated (presets with a population).
     pub fn write_policies(&self) -> anyhow::Result<()> {
         let Some(dir) = &self.run_dir else { return Ok(()) };
-        crate::policy_file::write(&dir.join("final_policy.safetensors"), self.layout, &self.last_best, self.task())?;
+        let write = |name: &str, individual: &[f32]| crate::outputs::policy_file::write(&dir.join(name), self.layout, individual, self.task());
+        write("final_policy.safetensors", &self.last_best)?;
         if let Some((_, best)) = &self.best {
-            crate::policy_file::write(&dir.join("best_policy.safetensors"), self.layout, best, self.task())?;
+            write("best_policy.safetensors", best)?;
+        }
+        if let Some(sac) = &self.sac {
+            write("actor_policy.safetensors", &sac.actor_blob()[..self.layout.individual_len()])?;
+        }
+        if self.cfg.uses_population() {
+            write("mean_policy.safetensors", &self.mean)?;
         }
         Ok(())
     }
@@ -688,6 +614,7 @@ impl<E: Evaluator> Trainer<E> {
 /// its ES and crossover tasks, and the random streams as they were before it was composed.
 struct Composed {
     comp: Composition,
+    slots: Vec<Slot>,
     tasks: Vec<EvalTask>,
     rest: Batch,
     streams_before: [NoiseRng; 3],
@@ -699,6 +626,7 @@ struct PhaseStats {
     updates: u64,
     critic: f64,
     actor: f64,
+    alpha: f64,
     directed: u64,
     direction: f64,
     /// Wall time of the updates.
@@ -710,6 +638,7 @@ impl PhaseStats {
         self.updates += 1;
         self.critic += s.critic_loss;
         self.actor += s.actor_loss;
+        self.alpha += s.alpha_loss;
         if directed {
             self.directed += 1;
             self.direction += s.direction;
@@ -718,12 +647,4 @@ impl PhaseStats {
     fn mean(&self, sum: f64) -> f64 {
         if self.updates == 0 { 0.0 } else { sum / self.updates as f64 }
     }
-}
-
-/// The run's resolved config (`config.toml` in `run_dir`) and its hash.
-pub fn run_config(run_dir: &Path) -> anyhow::Result<(Config, u64)> {
-    let path = run_dir.join("config.toml");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("{} has no config.toml: not a run directory", run_dir.display()))?;
-    let cfg = Config::from_file(&path)?;
-    Ok((cfg, crate::checkpoint::fnv1a(text.as_bytes())))
 }

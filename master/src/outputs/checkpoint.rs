@@ -3,10 +3,8 @@
 //! only if intact and of this run's configuration.
 //!
 //! File layout: `AERLCKPT` magic, format version (u32), config hash (u64), payload length (u64),
-//! payload checksum (u64, FNV-1a), then the payload (bincode 2 of [`crate::trainer::TrainerState`]).
+//! payload checksum (u64, FNV-1a), then the payload (bincode 2 of [`crate::algo::trainer::TrainerState`]).
 
-use std::fs::File;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Serialize, de::DeserializeOwned};
@@ -80,14 +78,7 @@ pub fn write<T: Serialize>(dir: &Path, generation: u64, config_hash: u64, state:
     bytes.extend_from_slice(&fnv1a(&payload).to_le_bytes());
     bytes.extend_from_slice(&payload);
     let path = dir.join(file_name(generation));
-    let tmp = dir.join(format!(".{}.tmp", file_name(generation)));
-    {
-        let mut f = File::create(&tmp)?;
-        f.write_all(&bytes)?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, &path)?;
-    File::open(dir)?.sync_all()?;
+    super::write_atomic(&path, &bytes)?;
     for old in list(dir).into_iter().skip(KEEP) {
         let _ = std::fs::remove_file(old);
     }

@@ -1,10 +1,13 @@
 //! `aerl plot`: figures of run directories, as PNG and SVG.
 //!
-//! - `return_vs_steps`, `return_vs_time`: the best individual's return against environment steps
-//!   and against wall time, mean over the seeds of each task and preset with a min-max band
-//!   (paper Fig. 3);
-//! - `population`: the population's best, mean and worst fitness per generation (Fig. 6);
-//! - `adaptive`: `N_RL`, `RL_Flag`, lambda and alpha per generation.
+//! - `return_vs_steps`, `return_vs_updates`, `return_vs_time`: the best individual's return
+//!   against environment steps, SAC updates and wall time, mean over the seeds of each task and
+//!   preset with a min-max band (paper Fig. 3); presets without SAC are left out of the updates one;
+//! - `population`: the population's best, mean and worst fitness per generation (Fig. 6), for
+//!   presets with a population;
+//! - `adaptive`: `N_RL`, `RL_Flag`, lambda and alpha per generation, each only where it moved.
+//!
+//! Ticks are integers or SI counts (`200k`, `1.2M`), with as many decimals as the axis needs.
 //!
 //! Curves of several seeds are put on one grid (100 points up to the shortest seed's end) by
 //! linear interpolation before the mean, min and max are taken.
@@ -17,7 +20,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::config::Config;
-use crate::report::{field, read_rows};
+use crate::figures::report::si;
+use crate::outputs::metrics::{field, read_rows};
 
 /// One curve with its band.
 struct Series {
@@ -34,6 +38,24 @@ struct Panel {
     x_label: String,
     y_label: String,
     series: Vec<Series>,
+}
+
+/// A tick label for `v` on an axis spanning `range`: SI counts from 10,000 up, else as many
+/// decimals as ticks about a fifth of the range apart need (none for integers).
+fn tick(v: f64, range: f64) -> String {
+    if v.abs() >= 1e4 {
+        return si(v);
+    }
+    let decimals = (-(range / 5.0).log10().floor()).clamp(0.0, 6.0) as usize;
+    let text = format!("{v:.decimals$}");
+    if text.starts_with('-') && text[1..].chars().all(|c| c == '0' || c == '.') { text[1..].to_string() } else { text }
+}
+
+/// Whether every value of every series is the same (a panel that would show nothing).
+fn flat(series: &[Series]) -> bool {
+    let mut all = series.iter().flat_map(|s| s.lo.iter().chain(&s.hi));
+    let first = all.next();
+    first.is_none_or(|f| all.all(|v| v == f))
 }
 
 /// The font every figure uses: `$AERL_FONT`, or DejaVu Sans where Debian puts it.
@@ -99,7 +121,21 @@ where
         .y_label_area_size(60)
         .build_cartesian_2d(x0..x1.max(x0 + 1e-9), (y0 - pad)..(y1 + pad))
         .map_err(err)?;
-    chart.configure_mesh().x_desc(p.x_label.as_str()).y_desc(p.y_label.as_str()).label_style(("sans-serif", 12)).draw().map_err(err)?;
+    let (x_range, y_range) = (x1 - x0, y1 - y0 + 2.0 * pad);
+    // Generations are counted: integer ticks, at most one per generation.
+    let counted = p.x_label == "generation";
+    let x_tick = move |v: &f64| if counted { format!("{v:.0}") } else { tick(*v, x_range) };
+    let y_tick = move |v: &f64| tick(*v, y_range);
+    chart
+        .configure_mesh()
+        .x_labels(if counted { (x_range as usize + 1).min(10) } else { 10 })
+        .x_desc(p.x_label.as_str())
+        .y_desc(p.y_label.as_str())
+        .x_label_formatter(&x_tick)
+        .y_label_formatter(&y_tick)
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(err)?;
     for (i, s) in p.series.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         if s.lo != s.hi {
@@ -146,8 +182,7 @@ fn figure(out: &Path, panels: &[Panel], cols: usize) -> anyhow::Result<()> {
 
 /// One run's curves of the fields it needs.
 struct RunCurves {
-    env: String,
-    preset: String,
+    cfg: Config,
     rows: Vec<serde_json::Map<String, serde_json::Value>>,
 }
 
@@ -166,9 +201,9 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         let cfg = Config::from_file(&dir.join("config.toml"))?;
         let rows = read_rows(dir)?;
         anyhow::ensure!(!rows.is_empty(), "{} has no metrics rows yet", dir.display());
-        groups.entry((cfg.env.clone(), cfg.preset.clone())).or_default().push(RunCurves { env: cfg.env, preset: cfg.preset, rows });
+        groups.entry((cfg.env.clone(), cfg.preset.clone())).or_default().push(RunCurves { cfg, rows });
     }
-    let label = |rs: &[RunCurves]| format!("{} {} ({} seed{})", rs[0].preset, rs[0].env, rs.len(), if rs.len() == 1 { "" } else { "s" });
+    let label = |rs: &[RunCurves]| format!("{} {} ({} seed{})", rs[0].cfg.preset, rs[0].cfg.env, rs.len(), if rs.len() == 1 { "" } else { "s" });
     let curves = |rs: &[RunCurves], x: &str, y: &str| -> anyhow::Result<Vec<(Vec<f64>, Vec<f64>)>> {
         rs.iter().map(|r| Ok((r.column(x)?, r.column(y)?))).collect()
     };
@@ -178,16 +213,25 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         e
     };
     let mut written = Vec::new();
-    for (name, x, x_label) in [("return_vs_steps", "env_steps", "environment steps"), ("return_vs_time", "wall_time_s", "wall time (s)")] {
+    for (name, x, x_label) in [
+        ("return_vs_steps", "env_steps", "environment steps"),
+        ("return_vs_updates", "sac_updates", "SAC updates"),
+        ("return_vs_time", "wall_time_s", "wall time (s)"),
+    ] {
         let mut panels = Vec::new();
         for env in &envs {
             let mut series = Vec::new();
             for ((e, _), rs) in &groups {
-                if e == env {
+                if e == env && (x != "sac_updates" || rs[0].cfg.uses_sac()) {
                     series.push(band(label(rs), &curves(rs, x, "best_fitness")?));
                 }
             }
-            panels.push(Panel { title: format!("{env}: best return"), x_label: x_label.into(), y_label: "return".into(), series });
+            if !series.is_empty() {
+                panels.push(Panel { title: format!("{env}: best return"), x_label: x_label.into(), y_label: "return".into(), series });
+            }
+        }
+        if panels.is_empty() {
+            continue;
         }
         let out = out_dir.join(name);
         figure(&out, &panels, 1)?;
@@ -199,17 +243,28 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut adaptive = Vec::new();
     for rs in groups.values() {
         let title = label(rs);
-        population.push(Panel {
+        if !rs[0].cfg.uses_population() {
+            // `sac` has no population: its fitness is the actor's evaluation episodes.
+        } else {
+            population.push(Panel {
             title: format!("{title}: population"),
             x_label: "generation".into(),
             y_label: "fitness".into(),
-            series: vec![per_gen(rs, "best_fitness", "best".into())?, per_gen(rs, "mean_fitness", "mean".into())?, per_gen(rs, "worst_fitness", "worst".into())?],
-        });
+                series: vec![per_gen(rs, "best_fitness", "best".into())?, per_gen(rs, "mean_fitness", "mean".into())?, per_gen(rs, "worst_fitness", "worst".into())?],
+            });
+        }
         for (key, name) in [("n_rl", "N_RL"), ("rl_flag", "RL_Flag"), ("lambda", "lambda"), ("alpha", "alpha")] {
-            adaptive.push(Panel { title: format!("{title}: {name}"), x_label: "generation".into(), y_label: name.into(), series: vec![per_gen(rs, key, name.into())?] });
+            let series = vec![per_gen(rs, key, name.into())?];
+            // A quantity the preset does not have, or that never moved (N_RL of esac), gets no panel.
+            if !flat(&series) {
+                adaptive.push(Panel { title: format!("{title}: {name}"), x_label: "generation".into(), y_label: name.into(), series });
+            }
         }
     }
     for (name, panels, cols) in [("population", population, 1), ("adaptive", adaptive, 2)] {
+        if panels.is_empty() {
+            continue;
+        }
         let out = out_dir.join(name);
         figure(&out, &panels, cols)?;
         written.extend([out.with_extension("png"), out.with_extension("svg")]);
@@ -230,6 +285,19 @@ mod tests {
         assert_eq!((s.lo[99], s.hi[99], s.mean[99]), (2.0, 10.0, 6.0));
         assert_eq!(interpolate(&[0.0, 2.0], &[0.0, 4.0], 1.0), 2.0);
     }
+
+    #[test]
+    fn ticks_are_integers_si_counts_or_as_fine_as_the_axis() {
+        assert_eq!(tick(200_000.0, 1e6), "200k");
+        assert_eq!(tick(1_200_000.0, 2e6), "1.2M");
+        assert_eq!(tick(3.0, 10.0), "3");
+        assert_eq!(tick(4500.0, 6000.0), "4500");
+        assert_eq!(tick(0.03, 0.05), "0.03");
+        assert_eq!(tick(-0.0001, 0.5), "0.0");
+        assert_eq!(si(950.0), "950");
+        assert_eq!(si(12_500.0), "12.5k");
+        assert_eq!(si(100_000.0), "100k");
+    }
 }
 
 /// Parameter diversity (paper Fig. 7, 8): the t-SNE embedding of every first-layer snapshot of
@@ -239,7 +307,7 @@ pub fn diversity(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf
     std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
     let mut written = Vec::new();
     for dir in runs {
-        let mut snaps = crate::diversity::read(dir)?;
+        let mut snaps = crate::outputs::diversity::read(dir)?;
         anyhow::ensure!(snaps.len() >= 2, "{} has no diversity snapshots (they are written every diversity_every generations)", dir.display());
         // t-SNE is O(n^2): keep at most 1,500 points, evenly.
         if snaps.len() > 1500 {
@@ -247,11 +315,11 @@ pub fn diversity(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf
             snaps = (0..1500).map(|k| snaps[(k as f64 * step) as usize].clone()).collect();
         }
         let x: Vec<Vec<f32>> = snaps.iter().map(|s| s.fc1.clone()).collect();
-        let y = crate::tsne::tsne(&x, 30.0, 750, 0);
+        let y = crate::figures::tsne::tsne(&x, 30.0, 750, 0);
         let name = dir.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned());
         let out = out_dir.join(format!("diversity-{name}"));
         let title = format!("{name}: t-SNE of first-layer parameters, generations {}-{}", snaps[0].generation, snaps.last().unwrap().generation);
-        fn render<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, snaps: &[crate::diversity::Snapshot], y: &[[f64; 2]]) -> anyhow::Result<()>
+        fn render<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, snaps: &[crate::outputs::diversity::Snapshot], y: &[[f64; 2]]) -> anyhow::Result<()>
         where
             DB::ErrorType: 'static,
         {

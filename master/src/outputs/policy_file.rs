@@ -8,7 +8,7 @@ use std::path::Path;
 use aerl_proto::layout::PolicyLayout;
 use aerl_worker::Task;
 use anyhow::Context;
-use safetensors::tensor::{Dtype, SafeTensors, TensorView, serialize_to_file};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView, serialize};
 
 /// Version of the on-disk layout (the tensor names and their order).
 pub const POLICY_FILE_VERSION: &str = "1";
@@ -37,7 +37,8 @@ pub fn write(path: &Path, layout: PolicyLayout, individual: &[f32], task: Task) 
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    serialize_to_file(tensors, &Some(metadata), path).with_context(|| format!("cannot write policy {}", path.display()))
+    let bytes = serialize(tensors, &Some(metadata)).map_err(|e| anyhow::anyhow!("cannot encode policy {}: {e:?}", path.display()))?;
+    super::write_atomic(path, &bytes)
 }
 
 /// A policy read back: its task, layout and individual.

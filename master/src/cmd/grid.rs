@@ -1,0 +1,82 @@
+//! `aerl grid`: presets x tasks x seeds into one directory, one run after another on one set
+//! of workers; finished cells are skipped and an interrupted one resumed.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+use super::{Failed, WorkerArgs, assets_dir, evaluator, progress, resolve_settings, start_session};
+use crate::algo::trainer::Trainer;
+
+#[derive(clap::Args)]
+pub struct GridArgs {
+    /// The grid's directory: one run directory per cell, PRESET-ENV-sSEED.
+    pub out: PathBuf,
+    /// Presets, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "aesac,esac")]
+    pub presets: Vec<String>,
+    /// Environments, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "HalfCheetah-v5")]
+    pub envs: Vec<String>,
+    /// Seeds, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+    pub seeds: Vec<u64>,
+    /// Generations of every run (default: the preset's or the config file's).
+    #[arg(long)]
+    pub generations: Option<u64>,
+    /// Override one setting in every run (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    #[command(flatten)]
+    pub workers: WorkerArgs,
+    /// Directory of the MJCF assets (default: $AERL_ASSETS).
+    #[arg(long)]
+    pub assets: Option<PathBuf>,
+}
+
+/// Runs every preset x task x seed into `out/PRESET-ENV-sSEED`, one after another on one Zenoh
+/// session and one set of workers; finished runs are skipped, interrupted ones resumed.
+pub fn run(args: GridArgs) -> anyhow::Result<()> {
+    let assets = assets_dir(&args.assets)?;
+    let mut plan = Vec::new();
+    for preset in &args.presets {
+        for env in &args.envs {
+            for &seed in &args.seeds {
+                let cfg = resolve_settings(&None, &Some(preset.clone()), &Some(env.clone()), Some(seed), args.generations, &args.overrides)
+                    .with_context(|| format!("grid cell {preset} x {env} x seed {seed}"))?;
+                plan.push(cfg);
+            }
+        }
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let (session, _workers) = start_session(&args.workers, &assets, &args.out.join("workers"))?;
+    aerl_worker::signals::install()?;
+    let total = plan.len();
+    for (k, cfg) in plan.into_iter().enumerate() {
+        let dir = args.out.join(format!("{}-{}-s{}", cfg.preset, cfg.env, cfg.seed));
+        let rows = std::fs::read_to_string(dir.join("metrics.jsonl")).map_or(0, |t| t.lines().count() as u64);
+        let label = format!("[{}/{total}] {} {} seed {}", k + 1, cfg.preset, cfg.env, cfg.seed);
+        let generations = cfg.generations;
+        let mut trainer = if rows >= generations {
+            eprintln!("aerl grid: {label}: done already");
+            continue;
+        } else if let Some(ckpt) = crate::outputs::checkpoint::list(&dir).first().cloned() {
+            let (on_disk, hash) = crate::outputs::run_config(&dir)?;
+            let state = crate::outputs::checkpoint::read(&ckpt, hash)?;
+            eprintln!("aerl grid: {label}: resuming from {}", ckpt.display());
+            Trainer::resume(evaluator(&session, &on_disk, &assets)?, &dir, state, &ckpt)?
+        } else {
+            anyhow::ensure!(rows == 0, "{} holds {rows} generations but no checkpoint; remove it to run the cell again", dir.display());
+            eprintln!("aerl grid: {label} -> {}", dir.display());
+            let ev = evaluator(&session, &cfg, &assets)?;
+            Trainer::new(cfg, ev, Some(&dir))?
+        };
+        let from = trainer.generation();
+        if !trainer.run(progress(generations, from)).context(Failed)? {
+            eprintln!("aerl grid: stopped by signal after a checkpoint; run the same command again to continue");
+            return Ok(());
+        }
+    }
+    eprintln!("aerl grid: all {total} runs done; tables: aerl report {0}; figures: aerl plot {0}", args.out.display());
+    Ok(())
+}

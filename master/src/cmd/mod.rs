@@ -1,0 +1,190 @@
+//! The `aerl` subcommands, one module each, and what they share: where rollouts run
+//! ([`WorkerArgs`], [`start_session`]), settings in order ([`resolve_settings`]), progress lines.
+
+pub mod eval;
+pub mod grid;
+pub mod plot;
+pub mod report;
+pub mod resume;
+pub mod train;
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use aerl_worker::session::{self, Role};
+
+use crate::config::Config;
+use crate::outputs::metrics::Row;
+use crate::runtime::cluster::{self, Cluster};
+use crate::runtime::local_workers::{self, LocalWorkers};
+
+
+/// Where rollouts run: local worker processes, remote workers, or both. Each may also come from
+/// the environment (a container image sets them once, so `aerl resume RUN_DIR` there serves the
+/// same workers as the `aerl train` before it).
+#[derive(clap::Args)]
+pub struct WorkerArgs {
+    /// aerl-worker processes to start on this machine, connected over loopback (default: one per
+    /// core but one; 0 when --listen or --zenoh-config is given).
+    #[arg(long, value_name = "N", env = "AERL_LOCAL_WORKERS")]
+    pub local_workers: Option<usize>,
+    /// Let remote workers in: the learner's router also listens here, e.g. tcp/0.0.0.0:7447
+    /// (repeatable, or comma-separated).
+    #[arg(long, value_name = "ENDPOINT", env = "AERL_LISTEN", value_delimiter = ',')]
+    pub listen: Vec<String>,
+    /// Zenoh config of the learner's session (clusters: TLS and access control, see deploy/).
+    #[arg(long, value_name = "FILE", env = "AERL_ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Benchmarks only: local workers sleep this many microseconds per environment step.
+    #[arg(long, default_value_t = 0, value_name = "US", hide = true)]
+    pub worker_step_sleep_us: u64,
+}
+
+/// Settings in order: the preset's defaults (or the config file's), the flags, each --set.
+pub fn resolve_settings(
+    config: &Option<PathBuf>,
+    preset: &Option<String>,
+    env: &Option<String>,
+    seed: Option<u64>,
+    generations: Option<u64>,
+    overrides: &[String],
+) -> anyhow::Result<Config> {
+    let mut cfg = match (config, preset) {
+        (Some(path), _) => Config::from_file(path)?,
+        (None, Some(p)) => Config::preset(p)?,
+        (None, None) => Config::preset("aesac")?,
+    };
+    if let (Some(_), Some(p)) = (config, preset) {
+        if *p != cfg.preset {
+            anyhow::bail!("--preset {p} contradicts preset = {:?} in the config file; give one of them", cfg.preset);
+        }
+    }
+    if let Some(e) = env {
+        cfg.env = e.clone();
+    }
+    if let Some(s) = seed {
+        cfg.seed = s;
+    }
+    if let Some(g) = generations {
+        cfg.generations = g;
+    }
+    for o in overrides {
+        cfg.set(o)?;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+pub fn assets_dir(given: &Option<PathBuf>) -> anyhow::Result<PathBuf> {
+    match given {
+        Some(a) => Ok(a.clone()),
+        None => std::env::var_os("AERL_ASSETS")
+            .map(PathBuf::from)
+            .context("no MJCF asset directory: pass --assets DIR or set AERL_ASSETS (scripts/setup.sh does)"),
+    }
+}
+
+/// Progress: a bar with rate and ETA on a terminal, a plain line per generation otherwise.
+pub fn progress(generations: u64, from: u64) -> impl FnMut(&Row) {
+    use std::io::IsTerminal;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(generations).with_position(from);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] gen {pos}/{len}  {per_sec}  ETA {eta}  {msg}")
+                .expect("a valid template")
+                .progress_chars("=> "),
+        );
+        b.reset_eta();
+        b
+    });
+    let started = std::time::Instant::now();
+    move |r: &Row| {
+        if let Some(b) = &bar {
+            b.set_position(r.generation + 1);
+            b.set_message(format!("best {:.1}  mean {:.1}  N_RL {}  steps {}  updates {}", r.best_fitness, r.mean_fitness, r.n_rl, r.env_steps, r.sac_updates));
+            if r.generation + 1 >= generations {
+                b.finish();
+            }
+            return;
+        }
+        let done = r.generation + 1 - from;
+        let rate = done as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        let eta = (generations - r.generation - 1) as f64 / rate.max(1e-9);
+        eprintln!(
+            "gen {:>5}/{generations}  steps {:>9}  updates {:>8}  best {:>9.1}  mean {:>9.1}  N_RL {}  RL_Flag {}  sac {}  lambda {:.4}  alpha {:.3}  {:.0}s  {rate:.3} gen/s  ETA {eta:.0}s",
+            r.generation + 1,
+            r.env_steps,
+            r.sac_updates,
+            r.best_fitness,
+            r.mean_fitness,
+            r.n_rl,
+            r.rl_flag,
+            if r.sac_phase { "y" } else { "n" },
+            r.lambda,
+            r.alpha,
+            r.wall_time_s,
+        );
+    }
+}
+
+pub fn finish(done: bool, run_dir: &std::path::Path) {
+    if done {
+        eprintln!("aerl: done; metrics.jsonl, config.toml, checkpoints and the policies are in {}", run_dir.display());
+    } else {
+        eprintln!("aerl: stopped by signal after a checkpoint; continue with: aerl resume {}", run_dir.display());
+    }
+}
+
+/// The learner's Zenoh session and, unless told otherwise, local workers connected to it
+/// (their logs in `log_dir`). Declare the workers after whatever uses the session, so that they
+/// stop first.
+pub fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::path::Path) -> anyhow::Result<(zenoh::Session, Option<LocalWorkers>)> {
+    let remote = w.zenoh_config.is_some() || !w.listen.is_empty();
+    let local = w.local_workers.unwrap_or(if remote { 0 } else { local_workers::fitting() });
+    anyhow::ensure!(
+        local > 0 || remote,
+        "--local-workers 0 leaves no way for a worker to join: add --listen ENDPOINT or --zenoh-config FILE"
+    );
+    let mut listen = w.listen.clone();
+    if w.zenoh_config.is_none() {
+        // Loopback for the local workers, any free port.
+        listen.push("tcp/127.0.0.1:0".into());
+    }
+    crate::algo::sac::use_every_core();
+    let session = cluster::open(session::config(w.zenoh_config.as_deref(), Role::Router, &[], &listen)?)?;
+    let locators = cluster::locators(&session);
+    if remote {
+        eprintln!("aerl: workers may connect to {}", locators.join(", "));
+    }
+    if local == 0 {
+        return Ok((session, None));
+    }
+    let endpoint = locators
+        .iter()
+        .find(|l| l.starts_with("tcp/"))
+        .with_context(|| format!("local workers need a tcp/ endpoint on the learner; it listens on {locators:?}"))?
+        .clone();
+    let mut extra = Vec::new();
+    if w.worker_step_sleep_us > 0 {
+        extra.extend(["--step-sleep-us".to_string(), w.worker_step_sleep_us.to_string()]);
+    }
+    let workers = LocalWorkers::spawn(local, &endpoint, assets, log_dir, &extra)?;
+    eprintln!("aerl: {local} local worker(s) on {endpoint} (logs in {})", log_dir.display());
+    Ok((session, Some(workers)))
+}
+
+/// The Zenoh evaluator of one run of `cfg` on `session`.
+pub fn evaluator(session: &zenoh::Session, cfg: &Config, assets: &std::path::Path) -> anyhow::Result<Cluster> {
+    Cluster::on_session(session, cfg.task()?, cfg.layout()?, std::time::Duration::from_secs_f64(cfg.task_timeout_s), Some(assets.to_path_buf()))
+}
+
+/// Marks an error that stopped a run that had started (exit status 1: resuming may be right),
+/// as opposed to a refusal before anything started (exit status 2: the input must change).
+#[derive(Debug)]
+pub struct Failed;
+
+impl std::fmt::Display for Failed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the run failed (its newest checkpoint is intact: aerl resume RUN_DIR continues it)")
+    }
+}

@@ -1,0 +1,107 @@
+#!/usr/bin/env bash
+# The paper's comparison (Table 2, Fig. 3): aesac, esac and sac, each to the same number of SAC
+# updates, through `aerl grid`, then `aerl report` (which also evaluates every run's SAC actor, ES
+# mean and best individual over 10 fresh episodes) and `aerl plot`. Resumable: run the same
+# command again and finished cells are skipped, an interrupted one resumes from its checkpoint.
+set -euo pipefail
+
+usage() {
+    cat <<'EOF'
+Usage: scripts/bench-paper.sh [--out DIR] [--results DIR] [--presets aesac,esac,sac]
+                              [--envs HalfCheetah-v5] [--seeds 0,1,2] [--updates 100000]
+                              [--local-workers N]
+
+Runs every preset x task x seed to --updates SAC updates (seed by seed, so that a comparison
+is there early), one cell after another, into --out (default runs/paper), then writes the
+report (report.md, table2.csv, table3.csv, evaluated.csv) and the figures (plots/) there.
+
+Budget per cell: the population presets run updates / 1000 generations (1000 updates per
+generation; aesac's phases catch up the generations the adaptive module skipped, so its total
+is at most that), and sac runs 1000-update generations after its 10,000 random start steps
+(updates / 1000 + 9 generations of one 1000-step episode each; on a task whose episodes end
+early it gets fewer updates: the report gives the real count behind every number).
+
+Time: on a 2-core machine of this project (one local worker, torch on both cores), a cell of
+100,000 updates takes about 20-25 minutes on HalfCheetah-v5: aesac and esac about 12-13 s a
+generation, sac about 13 s (updates dominate); 9 cells about 3.5 hours. Other work on the
+machine slows the cells down and shows in their wall times.
+
+After each finished cell its policies are evaluated (aerl eval: eval.json) and its small
+outputs (config.toml, metrics.jsonl, eval.json: never checkpoints or policies) copied to --results (default docs/results/paper), and cells found
+there are restored into --out first, so a new machine continues the grid instead of rerunning it.
+
+AERL_BIN=DIR runs the aerl and aerl-worker binaries in DIR instead of building the working tree.
+EOF
+}
+
+root="$(cd "$(dirname "$0")/.." && pwd)"
+out=runs/paper results=docs/results/paper presets=aesac,esac,sac envs=HalfCheetah-v5 seeds=0,1,2 updates=100000 workers=()
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --out) out=$2; shift 2 ;;
+        --results) results=$2; shift 2 ;;
+        --presets) presets=$2; shift 2 ;;
+        --envs) envs=$2; shift 2 ;;
+        --seeds) seeds=$2; shift 2 ;;
+        --updates) updates=$2; shift 2 ;;
+        --local-workers) workers=(--local-workers "$2"); shift 2 ;;
+        -h|--help) usage; exit 0 ;;
+        *) echo "bench-paper.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
+    esac
+done
+[[ $updates =~ ^[0-9]+$ ]] && [ "$updates" -ge 1000 ] || { echo "bench-paper.sh: --updates must be a whole number >= 1000, got $updates" >&2; exit 2; }
+cd "$root"
+if [ -n "${AERL_BIN:-}" ]; then
+    # A fixed build (a directory holding aerl and aerl-worker), so that rebuilding the working
+    # tree during a long benchmark never changes the binary of its later cells.
+    . scripts/setup.sh
+    aerl=("$AERL_BIN/aerl")
+else
+    aerl=(scripts/aerl)
+fi
+
+# Cells finished on another machine: their small outputs are enough for the grid to skip them.
+if [ -d "$results" ]; then
+    for cell in "$results"/*/; do
+        name=$(basename "$cell")
+        [ -f "$cell/metrics.jsonl" ] && [ ! -e "$out/$name" ] || continue
+        mkdir -p "$out/$name"
+        cp "$cell"/config.toml "$cell"/metrics.jsonl "$out/$name/"
+        [ -f "$cell/eval.json" ] && cp "$cell/eval.json" "$out/$name/"
+        echo "bench-paper.sh: $name restored from $results" >&2
+    done
+fi
+
+generations() { # preset -> generations for $updates SAC updates
+    case "$1" in
+        sac) echo $(( updates / 1000 + 9 )) ;;
+        *) echo $(( updates / 1000 )) ;;
+    esac
+}
+
+IFS=, read -r -a seed_list <<<"$seeds"
+IFS=, read -r -a preset_list <<<"$presets"
+for seed in "${seed_list[@]}"; do
+    for preset in "${preset_list[@]}"; do
+        "${aerl[@]}" grid "$out" --presets "$preset" --envs "$envs" --seeds "$seed" \
+            --generations "$(generations "$preset")" ${workers[@]+"${workers[@]}"}
+        # The finished cells' small outputs, for the repository.
+        IFS=, read -r -a env_list <<<"$envs"
+        for env in "${env_list[@]}"; do
+            cell="$preset-$env-s$seed"
+            # Finished cells only: a cut-short one resumes from its checkpoint, which stays here.
+            [ -f "$out/$cell/metrics.jsonl" ] && [ "$(wc -l <"$out/$cell/metrics.jsonl")" -ge "$(generations "$preset")" ] || continue
+            [ -f "$results/$cell/eval.json" ] && continue
+            # Its policies over fresh episodes now, while they are here (the results keep no policies).
+            "${aerl[@]}" eval "$out/$cell" --episodes 10 >&2
+            mkdir -p "$results/$cell"
+            cp "$out/$cell/config.toml" "$out/$cell/metrics.jsonl" "$out/$cell/eval.json" "$results/$cell/"
+        done
+    done
+done
+
+"${aerl[@]}" report "$out" --episodes 10
+"${aerl[@]}" plot "$out"
+mkdir -p "$results"
+cp "$out"/report.md "$out"/table2.csv "$out"/table3.csv "$out"/evaluated.csv "$results/"
+echo "bench-paper.sh: report in $out/report.md (copied to $results), figures in $out/plots" >&2
