@@ -3,6 +3,7 @@
 //!
 //! Nothing here links libtorch: a worker is MuJoCo plus a few matrix-vector products.
 
+pub mod cpus;
 pub mod env;
 pub mod mujoco_log;
 pub mod policy;

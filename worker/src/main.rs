@@ -12,7 +12,11 @@ use clap::Parser;
 #[derive(Parser)]
 #[command(
     version,
-    about = "AERL rollout worker: runs the MuJoCo episodes any learner on its Zenoh router hands it, and answers with fitness values and transitions."
+    about = "AERL rollout worker: runs the MuJoCo episodes any learner on its Zenoh router hands it, and answers with fitness values and transitions.",
+    after_help = "It waits (and says so) until the router answers, and logs when it loses and regains it.\n\n\
+                  Exit status: 0 stopped by SIGTERM/SIGINT (its running episodes finished and answered); \
+                  1 failed while serving (restarting it is right); 2 refused to start: bad arguments, \
+                  asset directory or Zenoh config (restarting it will not help)."
 )]
 struct Args {
     /// The router to connect to, e.g. tcp/10.0.0.5:7447 (repeatable).
@@ -21,7 +25,8 @@ struct Args {
     /// Zenoh config file (clusters: TLS and access control, see deploy/); --connect overrides its endpoints.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
-    /// Rollouts run at once, one thread each (default: one per core).
+    /// Rollouts run at once, one thread each (default: the CPUs this process may use: its
+    /// affinity mask capped by its cgroup's CPU quota, e.g. a container's --cpus).
     #[arg(long)]
     slots: Option<usize>,
     /// Directory of the MJCF assets (default: $AERL_ASSETS, which scripts/setup.sh sets).
@@ -35,7 +40,8 @@ struct Args {
     log_json: bool,
 }
 
-fn run(args: Args) -> anyhow::Result<()> {
+/// The worker's options from its arguments; an error here is a refusal to start (exit status 2).
+fn options(args: Args) -> anyhow::Result<Options> {
     anyhow::ensure!(
         !args.connect.is_empty() || args.zenoh_config.is_some(),
         "nowhere to connect: pass --connect tcp/HOST:PORT (the learner's router) or --zenoh-config FILE"
@@ -47,22 +53,32 @@ fn run(args: Args) -> anyhow::Result<()> {
             .ok_or_else(|| anyhow::anyhow!("no MJCF asset directory: pass --assets DIR or set AERL_ASSETS (scripts/setup.sh does)"))?,
     };
     anyhow::ensure!(assets.is_dir(), "asset directory {} does not exist", assets.display());
-    let slots = args.slots.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let slots = args.slots.unwrap_or_else(aerl_worker::cpus::usable);
     anyhow::ensure!((1..=1024).contains(&slots), "--slots must be in 1..=1024, got {slots}");
     let zenoh = config(args.zenoh_config.as_deref(), Role::Client, &args.connect, &[])?;
-    aerl_worker::signals::install()?;
-    serve(Options { zenoh, slots, assets, step_sleep: Duration::from_micros(args.step_sleep_us) })
+    let router = match (&args.connect[..], &args.zenoh_config) {
+        ([], Some(file)) => format!("the endpoints of {}", file.display()),
+        (endpoints, _) => endpoints.join(", "),
+    };
+    Ok(Options { zenoh, router, slots, assets, step_sleep: Duration::from_micros(args.step_sleep_us) })
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
     aerl_worker::session::init_logs(args.log_json);
     aerl_worker::mujoco_log::install();
-    match run(args) {
+    let opts = match options(args).and_then(|o| aerl_worker::signals::install().map(|()| o).map_err(Into::into)) {
+        Ok(o) => o,
+        Err(e) => {
+            tracing::error!("aerl-worker: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
+    match serve(opts) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!("aerl-worker: {e:#}");
-            ExitCode::from(2)
+            ExitCode::from(1)
         }
     }
 }

@@ -29,6 +29,8 @@ use crate::{Env, signals};
 pub struct Options {
     /// Zenoh configuration (client mode, the router's endpoint).
     pub zenoh: zenoh::Config,
+    /// The router, as the logs name it (its endpoints).
+    pub router: String,
     /// Rollouts run at once (one thread each).
     pub slots: usize,
     /// Directory of the MJCF assets.
@@ -46,7 +48,13 @@ const FETCH_TIMEOUT: Duration = Duration::from_secs(30);
 pub fn serve(opts: Options) -> anyhow::Result<()> {
     anyhow::ensure!(opts.slots >= 1, "a worker needs at least one slot");
     let id = crate::session::fresh_id('w');
-    let session = zenoh::open(opts.zenoh).wait().map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
+    info!(worker = %id, router = %opts.router, "connecting; waiting until the learner's router answers");
+    let Some(session) = connect(opts.zenoh, &opts.router)? else {
+        info!(worker = %id, "stopped before the router answered");
+        return Ok(());
+    };
+    let mut link = RouterLink::new(&session);
+    info!(worker = %id, router = %opts.router, "connected to the router");
     let (tx, rx) = channel::<(String, Vec<u8>)>();
     let tx = Mutex::new(tx);
     let subscriber = session
@@ -76,6 +84,7 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
         .collect::<anyhow::Result<_>>()?;
     while !signals::stop_requested() {
         std::thread::sleep(Duration::from_millis(50));
+        link.watch(&session, &id, &opts.router);
     }
     info!(worker = %id, "stopping: withdrawing from the learner, finishing the running episodes");
     let _ = token.undeclare().wait();
@@ -86,6 +95,84 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
     let _ = session.close().wait();
     info!(worker = %id, "stopped");
     Ok(())
+}
+
+/// Opens the session in a thread of its own, so that the worker still stops on SIGTERM and says
+/// every [`STILL_CONNECTING`] that it is waiting while the router does not answer (Zenoh retries
+/// with the config's periods). `None`: stopped before the router answered.
+fn connect(config: zenoh::Config, router: &str) -> anyhow::Result<Option<Session>> {
+    let (tx, rx) = channel();
+    std::thread::Builder::new()
+        .name("connect".into())
+        .spawn(move || {
+            let _ = tx.send(zenoh::open(config).wait());
+        })
+        .context("cannot start the connecting thread")?;
+    let started = std::time::Instant::now();
+    let mut said = started;
+    loop {
+        match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(opened) => return opened.map(Some).map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}")),
+            Err(RecvTimeoutError::Disconnected) => anyhow::bail!("the connecting thread stopped without a session"),
+            Err(RecvTimeoutError::Timeout) => {}
+        }
+        if signals::stop_requested() {
+            return Ok(None);
+        }
+        if said.elapsed() >= STILL_CONNECTING {
+            said = std::time::Instant::now();
+            warn!(
+                router,
+                "no answer from the router after {:.0} s; still trying (is the learner up, is the endpoint right, and, with TLS, \
+                 are this worker's certificates of the cluster's CA?)",
+                started.elapsed().as_secs_f64()
+            );
+        }
+    }
+}
+
+/// How often a worker still connecting says so.
+const STILL_CONNECTING: Duration = Duration::from_secs(5);
+
+/// Whether the session has its router, checked about once a second, so that the logs say when
+/// the worker loses it and when it is back (Zenoh reconnects by itself, with the config's retry
+/// periods; the learner re-issues whatever this worker was running meanwhile).
+struct RouterLink {
+    connected: bool,
+    since: std::time::Instant,
+    checked: std::time::Instant,
+}
+
+impl RouterLink {
+    const EVERY: Duration = Duration::from_secs(1);
+
+    fn new(session: &Session) -> Self {
+        let now = std::time::Instant::now();
+        RouterLink { connected: Self::has_router(session), since: now, checked: now }
+    }
+
+    fn has_router(session: &Session) -> bool {
+        session.info().routers_zid().wait().next().is_some()
+    }
+
+    /// Logs a change since the last check.
+    fn watch(&mut self, session: &Session, id: &str, router: &str) {
+        if self.checked.elapsed() < Self::EVERY {
+            return;
+        }
+        self.checked = std::time::Instant::now();
+        let now = Self::has_router(session);
+        if now != self.connected {
+            let secs = self.since.elapsed().as_secs_f64();
+            if now {
+                info!(worker = %id, router, "reconnected to the router after {secs:.0} s without it");
+            } else {
+                warn!(worker = %id, router, "lost the router (connected for {secs:.0} s); reconnecting (the learner re-issues this worker's tasks)");
+            }
+            self.connected = now;
+            self.since = self.checked;
+        }
+    }
 }
 
 /// Bounded blob cache, oldest out first.
