@@ -4,10 +4,18 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/setup.sh
-# System tools some tests use: openssl (deploy/make-certs.sh) and a TrueType font (aerl plot).
+# System tools some tests use: openssl (deploy/make-certs.sh), a TrueType font (aerl plot), and
+# for the deployment tests, where a Docker daemon runs, debootstrap (deploy/base-image.sh) and
+# readelf (deploy/build-images.sh).
 need=()
 command -v openssl >/dev/null 2>&1 || need+=(openssl)
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || [ -n "${AERL_FONT:-}" ] || need+=(fonts-dejavu-core)
+if docker info >/dev/null 2>&1; then
+    command -v debootstrap >/dev/null 2>&1 || need+=(debootstrap)
+    command -v readelf >/dev/null 2>&1 || need+=(binutils)
+else
+    echo "aerl tests: no Docker daemon here: the deployment tests (tests/tests/deploy_compose.rs) are skipped" >&2
+fi
 if [ ${#need[@]} -gt 0 ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
         echo "aerl tests: installing ${need[*]}" >&2

@@ -139,19 +139,22 @@ pub fn finish(done: bool, run_dir: &std::path::Path) {
 /// (their logs in `log_dir`). Declare the workers after whatever uses the session, so that they
 /// stop first.
 pub fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::path::Path) -> anyhow::Result<(zenoh::Session, Option<LocalWorkers>)> {
-    let remote = w.zenoh_config.is_some() || !w.listen.is_empty();
+    // From the environment, an empty value means none.
+    let zenoh_config = w.zenoh_config.as_deref().filter(|p| !p.as_os_str().is_empty());
+    let given: Vec<String> = w.listen.iter().filter(|l| !l.is_empty()).cloned().collect();
+    let remote = zenoh_config.is_some() || !given.is_empty();
     let local = w.local_workers.unwrap_or(if remote { 0 } else { local_workers::fitting() });
     anyhow::ensure!(
         local > 0 || remote,
         "--local-workers 0 leaves no way for a worker to join: add --listen ENDPOINT or --zenoh-config FILE"
     );
-    let mut listen = w.listen.clone();
-    if w.zenoh_config.is_none() {
+    let mut listen = given;
+    if zenoh_config.is_none() {
         // Loopback for the local workers, any free port.
         listen.push("tcp/127.0.0.1:0".into());
     }
     crate::algo::sac::use_every_core();
-    let session = cluster::open(session::config(w.zenoh_config.as_deref(), Role::Router, &[], &listen)?)?;
+    let session = cluster::open(session::config(zenoh_config, Role::Router, &[], &listen)?)?;
     let locators = cluster::locators(&session);
     if remote {
         eprintln!("aerl: workers may connect to {}", locators.join(", "));

@@ -23,7 +23,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub generations: Option<u64>,
     /// Learner device: auto (CUDA if present), cpu or cuda (same as --set device=...).
-    #[arg(long)]
+    #[arg(long, env = "AERL_DEVICE")]
     pub device: Option<String>,
     /// TOML file of settings (any key of the resolved config.toml a run writes).
     #[arg(long)]
