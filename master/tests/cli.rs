@@ -97,3 +97,31 @@ fn a_run_writes_its_actor_and_es_mean_and_eval_scores_every_policy() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// On a machine without a GPU, `--device cuda` refuses to start (exit status 2) saying why,
+/// and `auto` logs the device it chose.
+#[test]
+fn the_device_is_chosen_out_loud() {
+    if tch::Cuda::is_available() {
+        return; // a machine with a GPU: nothing to refuse
+    }
+    let dir = std::env::temp_dir().join(format!("aerl-device-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let train = |device: &str, name: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_aerl"))
+            .args(["train", "--preset", "aesac", "--env", "Hopper-v5", "--generations", "1", "--set", "hidden=8", "--set", "start_steps=50"])
+            .args(["--set", "batch_size=8", "--set", "sac_updates_per_phase=2", "--device", device, "--run-dir"])
+            .arg(dir.join(name))
+            .output()
+            .unwrap()
+    };
+    let cuda = train("cuda", "cuda");
+    let said = String::from_utf8_lossy(&cuda.stderr);
+    assert_eq!(cuda.status.code(), Some(2), "{said}");
+    assert!(said.contains("device = \"cuda\", but torch sees no CUDA device") && said.contains("torch's CUDA library"), "{said}");
+    let auto = train("auto", "auto");
+    let said = String::from_utf8_lossy(&auto.stderr);
+    assert!(auto.status.success(), "{said}");
+    assert!(said.contains("learner device: cpu (auto requested; torch's CUDA library"), "{said}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+

@@ -383,17 +383,17 @@ pub fn use_every_core() {
 /// CPU), `"cpu"` or `"cuda"`, logged with what this libtorch carries; `"cuda"` without a CUDA
 /// device is an error that says why.
 pub fn select_device(device: &str) -> anyhow::Result<Device> {
-    let loaded = if device == "cpu" { Err("not loaded: device = cpu".to_string()) } else { load_torch_cuda() };
-    let built = tch::utils::has_cuda();
-    let visible = if built { tch::Cuda::device_count() } else { 0 };
-    let libtorch = match (&loaded, built) {
-        (_, true) => format!(
-            "torch's CUDA library is loaded (CUDA runtime {}, cuDNN {}), {visible} device(s) visible",
+    let loaded = if device == "cpu" { Err("not loaded (device = cpu)".to_string()) } else { load_torch_cuda() };
+    // torch's hasCUDA is "the CUDA backend is loaded and finds a device".
+    let libtorch = match loaded {
+        Ok(()) if tch::utils::has_cuda() => format!(
+            "torch's CUDA library is loaded (CUDA runtime {}, cuDNN {}), {} device(s) visible",
             cuda_version(tch::utils::version_cudart()),
-            tch::utils::version_cudnn()
+            tch::utils::version_cudnn(),
+            tch::Cuda::device_count()
         ),
-        (Err(why), false) => format!("torch's CUDA library libtorch_cuda.so is {why}; a CPU-only libtorch or image (the learner-cuda image has it)"),
-        (Ok(()), false) => "libtorch_cuda.so loaded, but torch registered no CUDA backend".to_string(),
+        Ok(()) => "torch's CUDA library is loaded, but CUDA finds no device: no NVIDIA driver, or no GPU passed in".to_string(),
+        Err(why) => format!("torch's CUDA library libtorch_cuda.so is {why}: a CPU-only libtorch or image (the learner-cuda image has it)"),
     };
     let chosen = match device {
         "cpu" => Device::Cpu,
