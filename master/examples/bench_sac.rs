@@ -1,7 +1,9 @@
 //! SAC update benchmark: updates/s of AERL's SAC (tch) against Stable-Baselines3's SAC
 //! (`master/benches/sb3_sac.py`) on the same task shapes, networks (256, 256), batch 256 and
 //! threads, from a replay buffer of random transitions, in one run; prints the ratio.
-//! Target: >= 1.5x on CPU, >= 3x on a GPU.
+//! Beside it, the floor: the update's matrix products alone (the same shapes, as many, on the
+//! same threads, back to back into preallocated outputs), the update's time as a multiple of
+//! that floor, and GFLOP/s against this machine's measured matrix throughput (a 1024-cube sgemm).
 //!
 //! Run: `scripts/bench-sac.sh [--env HalfCheetah-v5] [--updates 1000] [--threads 2] [--device cpu|cuda]`.
 
@@ -56,6 +58,24 @@ fn main() -> anyhow::Result<()> {
     let ours = updates as f64 / t0.elapsed().as_secs_f64();
     println!("{} on {device_name}, {threads} threads, batch 256, (256, 256) networks, {updates} updates", task.id());
     println!("AERL SAC  {ours:>8.1} updates/s  ({:.2} ms/update)", 1e3 / ours);
+    let products = update_products(&layout, 256);
+    let flop: f64 = products.iter().map(|&(b, m, k, n)| 2.0 * (b * m * k * n) as f64).sum();
+    let floor_s = time_products(&products, updates, device);
+    let peak = machine_gflops(device);
+    println!(
+        "floor     {:>8.2} ms/update: its {} matrix products alone ({:.3} GFLOP); the update takes {:.2}x the floor",
+        floor_s * 1e3,
+        products.len(),
+        flop / 1e9,
+        1.0 / (ours * floor_s)
+    );
+    println!(
+        "GFLOP/s   update {:.1}, products alone {:.1}, this machine's sgemm (1024^3) {:.1}: the update at {:.0}% of it",
+        flop * ours / 1e9,
+        flop / floor_s / 1e9,
+        peak,
+        100.0 * flop * ours / 1e9 / peak
+    );
     let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-sac.sh");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/sb3_sac.py");
     let out = Command::new(python)
@@ -67,3 +87,68 @@ fn main() -> anyhow::Result<()> {
     println!("ratio     {:>8.2}x", ours / sb3);
     Ok(())
 }
+
+/// The matrix products of one SAC update as `(batch, m, k, n)`: `batch` products of `[m, k] x
+/// [k, n]`, in the update's order. `B` rows, the twin critic batched in pairs.
+fn update_products(l: &PolicyLayout, b: usize) -> Vec<(usize, usize, usize, usize)> {
+    let (o, a, h1, h2) = (l.obs_dim, l.act_dim, l.hidden[0], l.hidden[1]);
+    let i = o + a;
+    // Forward of the twin critic, and of the actor (trunk, mean and log-std heads).
+    let critic = [(2, b, i, h1), (2, b, h1, h2), (2, b, h2, 1)];
+    let actor = [(1, b, o, h1), (1, b, h1, h2), (1, b, h2, a), (1, b, h2, a)];
+    let mut p = Vec::new();
+    // Target: the actor on s', the target critic on (s', a').
+    p.extend(actor);
+    p.extend(critic);
+    // Critic loss: forward, then the weight gradients of every layer and the input gradients of
+    // the layers above the first.
+    p.extend(critic);
+    p.extend([(2, h2, b, 1), (2, b, 1, h2), (2, h1, b, h2), (2, b, h2, h1), (2, i, b, h1)]);
+    // Actor loss: the actor on s, the critic on (s, a) as a constant, its input gradients down
+    // to the action, then the actor's weight and input gradients.
+    p.extend(actor);
+    p.extend(critic);
+    p.extend([(2, b, 1, h2), (2, b, h2, h1), (2, b, h1, i)]);
+    p.extend([(1, h2, b, a), (1, b, a, h2), (1, h2, b, a), (1, b, a, h2), (1, h1, b, h2), (1, b, h2, h1), (1, h1, b, o)]);
+    p
+}
+
+/// Seconds per update of `products` alone, run `updates` times into preallocated outputs.
+fn time_products(products: &[(usize, usize, usize, usize)], updates: usize, device: Device) -> f64 {
+    let t = |d: &[usize]| tch::Tensor::randn(d.iter().map(|&x| x as i64).collect::<Vec<_>>(), (tch::Kind::Float, device));
+    let mut ops: Vec<(tch::Tensor, tch::Tensor, tch::Tensor)> =
+        products.iter().map(|&(bt, m, k, n)| if bt == 1 { (t(&[m, k]), t(&[k, n]), t(&[m, n])) } else { (t(&[bt, m, k]), t(&[bt, k, n]), t(&[bt, m, n])) }).collect();
+    let mut run = |times: usize| {
+        for _ in 0..times {
+            for (x, y, out) in ops.iter_mut() {
+                let _ = if x.dim() == 2 { x.mm_out(out, y) } else { x.bmm_out(out, y) };
+            }
+        }
+        if device != Device::Cpu {
+            tch::Cuda::synchronize(0);
+        }
+    };
+    run(20);
+    let t0 = Instant::now();
+    run(updates);
+    t0.elapsed().as_secs_f64() / updates as f64
+}
+
+/// This machine's single-precision matrix throughput in GFLOP/s: a 1024-cube product, repeated.
+fn machine_gflops(device: Device) -> f64 {
+    let (n, reps) = (1024i64, 30);
+    let x = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
+    let mut out = tch::Tensor::zeros([n, n], (tch::Kind::Float, device));
+    for _ in 0..3 {
+        let _ = x.mm_out(&mut out, &x);
+    }
+    let t0 = Instant::now();
+    for _ in 0..reps {
+        let _ = x.mm_out(&mut out, &x);
+    }
+    if device != Device::Cpu {
+        tch::Cuda::synchronize(0);
+    }
+    2.0 * (n * n * n) as f64 * reps as f64 / t0.elapsed().as_secs_f64() / 1e9
+}
+

@@ -34,11 +34,12 @@ enum Command {
     /// Run presets x tasks x seeds (the paper's grid) into one directory, one run after another on
     /// one set of workers; run it again to continue an interrupted grid.
     Grid(grid::GridArgs),
-    /// Figures of runs as PNG and SVG: return against env steps and wall time (mean, min-max band
-    /// over seeds), the population's best/mean/worst, N_RL, RL_Flag, lambda, alpha.
+    /// Figures of runs as PNG and SVG: return against env steps, SAC updates and wall time (mean,
+    /// min-max band over seeds), the population's best/mean/worst, N_RL, RL_Flag, lambda, alpha.
     Plot(plot::PlotArgs),
-    /// The paper's Table 2 (final return, min/max/mean over seeds) and Table 3 (wall time, env
-    /// steps, SAC updates, ratio to esac) of runs, as Markdown on stdout and CSV files.
+    /// The paper's Table 2 (final return, min/max/mean over seeds), Table 3 (wall time, env steps,
+    /// SAC updates, ratio to esac) and the unbiased returns of each run's SAC actor, ES mean and
+    /// best individual over fresh episodes, as Markdown on stdout and CSV files.
     Report(report::ReportArgs),
 }
 

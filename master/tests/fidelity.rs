@@ -175,7 +175,7 @@ fn the_es_update_takes_complete_pairs_only_for_every_n_rl() {
             for (k, elite) in after.elites.iter().enumerate() {
                 let i = order[k];
                 let mut exact = vec![0f32; dim];
-                noise.perturb(&tasks[i].blob, tasks[i].noise_seed, tasks[i].sign * tasks[i].lambda, &mut exact);
+                noise.perturb(&tasks[i].blob[..dim], tasks[i].noise_seed, tasks[i].sign * tasks[i].lambda, &mut exact);
                 assert!(*elite == exact, "{label}: elite {k} is not individual {i}'s exact parameters");
             }
         }

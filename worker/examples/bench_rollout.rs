@@ -2,6 +2,8 @@
 //! reward, transitions recorded; the policy built once), of a bare `mj_step` loop replaying the same episodes' actions
 //! with the same frame skip and resets in the same process, and of Gymnasium + a NumPy MLP
 //! policy (`worker/benches/gym_numpy.py`), with the ratios. Target: rollout >= 0.85 x bare.
+//! The rollout is timed with the widest vector unit of this CPU and with AVX2 (all give the
+//! same bits), so the two can be compared in one run.
 //! `rebuild ms` is the per-rollout cost of rebuilding a mutated individual from its seed.
 //!
 //! Run: `scripts/bench-rollout.sh [STEPS]` (sources the set-up, builds in release, runs this).
@@ -13,16 +15,20 @@ use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use aerl_worker::{Env, Mode, Roller, RolloutRequest, Task};
 
+/// Rounds of (rollout, bare) measurements; the best of each is reported.
+const ROUNDS: usize = 5;
+
 fn main() {
     let steps: usize = std::env::args().nth(1).map(|s| s.parse().expect("STEPS must be a number")).unwrap_or(20_000);
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("AERL_ASSETS unset: run scripts/bench-rollout.sh"));
     let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-rollout.sh");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/gym_numpy.py");
-    println!("{steps} env steps per measurement, one thread; best of 3 for the Rust loops\n");
+    println!("{steps} env steps per measurement, one thread; the Rust loops best of {ROUNDS}, taken in turns\n");
     println!(
-        "{:<20} {:>12} {:>12} {:>8} {:>12} {:>9} {:>12}",
-        "task", "rollout/s", "bare/s", "ratio", "gym+np/s", "vs gym", "rebuild ms"
+        "{:<20} {:>12} {:>12} {:>8} {:>12} {:>9} {:>12} {:>11}",
+        "task", "rollout/s", "bare/s", "ratio", "gym+np/s", "vs gym", "rebuild ms", "avx2 ratio"
     );
+    println!("(rollout/s with {:?}, the widest vector unit here)", aerl_worker::Simd::detect());
     for task in Task::ALL {
         let mut roller = Roller::new(Env::new(task, &assets).unwrap(), PolicyLayout::paper(task.obs_dim(), task.act_dim()));
         let layout = roller.layout();
@@ -49,22 +55,16 @@ fn main() {
             }
             (done as f64 / t0.elapsed().as_secs_f64(), episodes)
         };
-        let mut best_rollout = 0.0f64;
-        let mut episodes = Vec::new();
-        for _ in 0..3 {
-            let (rate, eps) = run_rollouts(&mut roller);
-            best_rollout = best_rollout.max(rate);
-            episodes = eps;
-        }
-        // Bare physics: same resets, same (scaled) actions, frame_skip mj_steps, nothing else.
-        let env = roller.env_mut();
-        let (low, high) = (env.action_low().to_vec(), env.action_high().to_vec());
+        // The episodes once, for the bare loop to replay.
+        let (_, episodes) = run_rollouts(&mut roller);
+        let (low, high) = (roller.env_mut().action_low().to_vec(), roller.env_mut().action_high().to_vec());
         let ctrls: Vec<Vec<Vec<f64>>> = episodes
             .iter()
             .map(|(_, acts)| acts.iter().map(|a| a.iter().enumerate().map(|(i, &t)| aerl_proto::layout::scale_action(t, low[i], high[i]) as f64).collect()).collect())
             .collect();
-        let mut best_bare = 0.0f64;
-        for _ in 0..3 {
+        // Bare physics: same resets, same (scaled) actions, frame_skip mj_steps, nothing else.
+        let bare = |roller: &mut Roller| -> f64 {
+            let env = roller.env_mut();
             let mut n = 0usize;
             let t0 = Instant::now();
             for ((seed, _), ctrl) in episodes.iter().zip(&ctrls) {
@@ -75,8 +75,25 @@ fn main() {
                 }
                 n += ctrl.len();
             }
-            best_bare = best_bare.max(n as f64 / t0.elapsed().as_secs_f64());
+            n as f64 / t0.elapsed().as_secs_f64()
+        };
+        // Rollouts (widest vector unit, then AVX2 where there is more) and bare physics, taken in
+        // turns so that a machine whose speed drifts affects all three alike; the best of each.
+        let widest = aerl_worker::Simd::detect();
+        let simds = if widest == aerl_worker::Simd::Avx512 { vec![widest, aerl_worker::Simd::Avx2] } else { vec![widest] };
+        let (mut best, mut best_bare) = (vec![0.0f64; simds.len()], 0.0f64);
+        for _ in 0..ROUNDS {
+            for (k, &simd) in simds.iter().enumerate() {
+                roller.set_simd(simd);
+                roller.prepare(&req).unwrap();
+                best[k] = best[k].max(run_rollouts(&mut roller).0);
+            }
+            best_bare = best_bare.max(bare(&mut roller));
         }
+        roller.set_simd(aerl_worker::Simd::detect());
+        roller.prepare(&req).unwrap();
+        let best_rollout = best[0];
+        let avx2 = (simds.len() > 1).then(|| best[1]);
         // Rebuilding a mutated individual from its seed (once per rollout in a generation).
         let t0 = Instant::now();
         for s in 0..20 {
@@ -95,14 +112,15 @@ fn main() {
         let text = String::from_utf8_lossy(&out.stdout);
         let gym: f64 = text.split(':').nth(1).and_then(|v| v.trim().trim_end_matches('}').trim().parse().ok()).expect("peer output");
         println!(
-            "{:<20} {:>12.0} {:>12.0} {:>7.3}x {:>12.0} {:>8.1}x {:>12.2}",
+            "{:<20} {:>12.0} {:>12.0} {:>7.3}x {:>12.0} {:>8.1}x {:>12.2} {:>10}",
             task.id(),
             best_rollout,
             best_bare,
             best_rollout / best_bare,
             gym,
             best_rollout / gym,
-            rebuild_ms
+            rebuild_ms,
+            avx2.map_or("-".to_string(), |a| format!("{:.3}x", a / best_bare))
         );
     }
 }

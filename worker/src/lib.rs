@@ -14,6 +14,6 @@ pub mod signals;
 pub mod task;
 
 pub use env::{Env, EnvError, StepOutcome};
-pub use policy::Policy;
+pub use policy::{Policy, Simd};
 pub use rollout::{Mode, Rollout, RolloutError, RolloutRequest, Roller, Transitions};
 pub use task::{RewardTerms, Task};

@@ -18,9 +18,12 @@ pub enum PolicyError {
     NonFinite { index: usize, value: f32 },
 }
 
-/// One dense layer in forward layout: the outputs in blocks of `width` (64 for wide layers, 8
-/// for the heads), each block stored input-major, `w[(block * inputs + j) * width + l] =
-/// W[block * width + l][j]`, zero-padded past the last output.
+/// One dense layer in forward layout: the outputs in blocks of `width` (128 with AVX-512 and 64
+/// otherwise for wide layers, 8 for the heads), each block stored input-major,
+/// `w[(block * inputs + j) * width + l] = W[block * width + l][j]`, zero-padded past the last
+/// output. A block's outputs are summed in independent registers, so the wider the block, the
+/// more additions are in flight at once (a block of 64 on AVX-512 is 4 registers, each waiting
+/// on its own previous addition).
 #[derive(Clone, Debug, Default)]
 struct Dense {
     inputs: usize,
@@ -32,10 +35,14 @@ struct Dense {
 }
 
 impl Dense {
-    fn load(&mut self, l: Linear, params: &[f32]) {
+    fn load(&mut self, l: Linear, params: &[f32], simd: Simd) {
         self.inputs = l.inputs;
         self.outputs = l.outputs;
-        self.width = if l.outputs >= 64 { 64 } else { 8 };
+        self.width = match l.outputs {
+            o if o >= 128 && simd == Simd::Avx512 => 128,
+            o if o >= 64 => 64,
+            _ => 8,
+        };
         let blocks = l.outputs.div_ceil(self.width);
         self.w.clear();
         self.w.resize(blocks * l.inputs * self.width, 0.0);
@@ -51,25 +58,24 @@ impl Dense {
     }
 
     /// `y = W x + b`, then ReLU if `relu`. Every `y[o]` is summed in one fixed order,
-    /// `((b[o] + x[0] W[o][0]) + x[1] W[o][1]) + ...`, on every path (AVX2 or portable), so
-    /// all CPUs give the same bits; a block of outputs stays in registers for the whole pass.
-    fn forward(&self, x: &[f32], y: &mut [f32], relu: bool, avx2: bool) {
+    /// `((b[o] + x[0] W[o][0]) + x[1] W[o][1]) + ...`, on every path (AVX-512, AVX2 or
+    /// portable), so all CPUs give the same bits; a block of outputs stays in registers for the
+    /// whole pass.
+    fn forward(&self, x: &[f32], y: &mut [f32], relu: bool, simd: Simd) {
         let (n, b) = (self.inputs, self.width);
-        let mut acc = [0f32; 64];
+        let mut acc = [0f32; 128];
         for (k, (wb, bias)) in self.w.chunks_exact(n * b).zip(self.bias.chunks_exact(b)).enumerate() {
             let acc = &mut acc[..b];
             acc.copy_from_slice(bias);
+            // SAFETY: each kernel runs only where its instructions were detected at run time
+            // (`Simd::detect`); the slices have the lengths the kernels read.
             #[cfg(target_arch = "x86_64")]
-            if avx2 {
-                // SAFETY: AVX2 was detected at run time; the slices have the lengths the kernel reads.
-                unsafe {
-                    match b {
-                        64 => kernel_avx2::<8>(x, wb, acc),
-                        _ => kernel_avx2::<1>(x, wb, acc),
-                    }
-                }
-            } else {
-                kernel_portable(x, wb, acc);
+            match (simd, b) {
+                (Simd::Avx512, 128) => unsafe { kernel_avx512::<8>(x, wb, acc) },
+                (Simd::Avx512, 64) => unsafe { kernel_avx512::<4>(x, wb, acc) },
+                (Simd::Avx2, 64) => unsafe { kernel_avx2::<8>(x, wb, acc) },
+                (Simd::Avx512 | Simd::Avx2, _) => unsafe { kernel_avx2::<1>(x, wb, acc) },
+                (Simd::Portable, _) => kernel_portable(x, wb, acc),
             }
             #[cfg(not(target_arch = "x86_64"))]
             kernel_portable(x, wb, acc);
@@ -115,6 +121,60 @@ unsafe fn kernel_avx2<const K: usize>(x: &[f32], w: &[f32], acc: &mut [f32]) {
     }
 }
 
+/// The same sums as [`kernel_portable`] with `K` AVX-512 registers of 16 lanes (`acc.len() ==
+/// 16 K`): each lane still adds `x[j] * w` in input order, so the bits are the other paths'.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn kernel_avx512<const K: usize>(x: &[f32], w: &[f32], acc: &mut [f32]) {
+    use std::arch::x86_64::*;
+    assert!(acc.len() == 16 * K && w.len() >= x.len() * 16 * K);
+    // SAFETY: every load and store below stays within `acc` and the first `x.len() * 16K` of `w`.
+    unsafe {
+        let mut r: [__m512; K] = std::array::from_fn(|k| _mm512_loadu_ps(acc.as_ptr().add(16 * k)));
+        for (j, &xj) in x.iter().enumerate() {
+            let xv = _mm512_set1_ps(xj);
+            let row = w.as_ptr().add(j * 16 * K);
+            for (k, rk) in r.iter_mut().enumerate() {
+                *rk = _mm512_add_ps(*rk, _mm512_mul_ps(xv, _mm512_loadu_ps(row.add(16 * k))));
+            }
+        }
+        for (k, rk) in r.iter().enumerate() {
+            _mm512_storeu_ps(acc.as_mut_ptr().add(16 * k), *rk);
+        }
+    }
+}
+
+/// The widest vector unit the forward pass uses on this CPU (all give the same bits).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Simd {
+    Portable,
+    Avx2,
+    Avx512,
+}
+
+impl Simd {
+    /// The widest one this CPU has.
+    pub fn detect() -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Simd::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Portable
+    }
+
+    /// This level and every narrower one, widest first (for tests that compare the paths).
+    pub fn available() -> Vec<Simd> {
+        let all = [Simd::Avx512, Simd::Avx2, Simd::Portable];
+        let top = all.iter().position(|&s| s == Simd::detect()).unwrap();
+        all[top..].to_vec()
+    }
+}
+
 /// A policy network loaded from a flat blob, with its scratch buffers.
 #[derive(Clone, Debug)]
 pub struct Policy {
@@ -128,12 +188,20 @@ pub struct Policy {
     h2: Vec<f32>,
     mu: Vec<f32>,
     ls: Vec<f32>,
-    use_avx2: bool,
+    simd: Simd,
 }
 
 impl Policy {
-    /// A policy of this layout with parameters `params` (individual or actor length).
+    /// A policy of this layout with parameters `params` (individual or actor length), on the
+    /// widest vector unit of this CPU.
     pub fn new(layout: PolicyLayout, params: &[f32]) -> Result<Self, PolicyError> {
+        Policy::with_simd(layout, params, Simd::detect())
+    }
+
+    /// [`Policy::new`] on `simd` (one of [`Simd::available`]): every one gives the same bits;
+    /// benchmarks and tests compare them.
+    pub fn with_simd(layout: PolicyLayout, params: &[f32], simd: Simd) -> Result<Self, PolicyError> {
+        assert!(Simd::available().contains(&simd), "{simd:?} is not available on this CPU");
         let mut p = Policy {
             layout,
             fc1: Dense::default(),
@@ -145,7 +213,7 @@ impl Policy {
             h2: vec![0.0; layout.hidden[1]],
             mu: vec![0.0; layout.act_dim],
             ls: vec![0.0; layout.act_dim],
-            use_avx2: detect_avx2(),
+            simd,
         };
         p.load(params)?;
         Ok(p)
@@ -160,12 +228,13 @@ impl Policy {
         if let Some((index, &value)) = params.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(PolicyError::NonFinite { index, value });
         }
-        self.fc1.load(l.fc1(), params);
-        self.fc2.load(l.fc2(), params);
-        self.mean.load(l.mean(), params);
+        let simd = self.simd;
+        self.fc1.load(l.fc1(), params, simd);
+        self.fc2.load(l.fc2(), params, simd);
+        self.mean.load(l.mean(), params, simd);
         self.log_std = (params.len() == l.actor_len()).then(|| {
             let mut d = Dense::default();
-            d.load(l.log_std(), params);
+            d.load(l.log_std(), params, simd);
             d
         });
         Ok(())
@@ -187,12 +256,12 @@ impl Policy {
         for (x, &o) in self.x.iter_mut().zip(obs) {
             *x = o as f32;
         }
-        let avx2 = self.use_avx2;
-        self.fc1.forward(&self.x, &mut self.h1, true, avx2);
-        self.fc2.forward(&self.h1, &mut self.h2, true, avx2);
-        self.mean.forward(&self.h2, &mut self.mu, false, avx2);
+        let simd = self.simd;
+        self.fc1.forward(&self.x, &mut self.h1, true, simd);
+        self.fc2.forward(&self.h1, &mut self.h2, true, simd);
+        self.mean.forward(&self.h2, &mut self.mu, false, simd);
         if let Some(ls) = &self.log_std {
-            ls.forward(&self.h2, &mut self.ls, false, avx2);
+            ls.forward(&self.h2, &mut self.ls, false, simd);
         }
     }
 
@@ -219,17 +288,6 @@ impl Policy {
             let std = detmath::exp(self.ls[i].clamp(LOG_STD_MIN, LOG_STD_MAX) as f64) as f32;
             out[i] = detmath::tanh((self.mu[i] + std * eps[i]) as f64) as f32;
         }
-    }
-}
-
-fn detect_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
     }
 }
 
@@ -264,9 +322,30 @@ mod tests {
         for (g, w) in got.iter().zip(&want) {
             assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
         }
-        let mut portable = pol.clone();
-        portable.use_avx2 = false;
-        assert_eq!(portable.mean(&obs), &got[..], "SIMD and portable paths must agree bit for bit");
+        for simd in Simd::available() {
+            let mut other = Policy::with_simd(l, &p, simd).unwrap();
+            assert_eq!(other.mean(&obs), &got[..], "{simd:?} and {:?} must agree bit for bit", Simd::detect());
+        }
+    }
+
+    /// The paper's network (128-wide blocks with AVX-512, 64 otherwise, 8 for the heads), many
+    /// random inputs:
+    /// the AVX-512, AVX2 and portable paths give the same bits.
+    #[test]
+    fn every_vector_unit_gives_the_same_bits_on_the_paper_network() {
+        let l = PolicyLayout::paper(17, 6);
+        let mut p = vec![0f32; l.actor_len()];
+        aerl_proto::noise::fill_standard_normal(9, &mut p);
+        p.iter_mut().for_each(|v| *v *= 0.1);
+        let paths: Vec<Policy> = Simd::available().into_iter().map(|s| Policy::with_simd(l, &p, s).unwrap()).collect();
+        let mut rng = aerl_proto::noise::NoiseRng::new(3);
+        for _ in 0..200 {
+            let obs: Vec<f64> = (0..17).map(|_| rng.standard_normal() * 3.0).collect();
+            let want = paths[0].clone().mean(&obs).to_vec();
+            for p in &paths[1..] {
+                assert_eq!(p.clone().mean(&obs), &want[..], "{:?} differs from {:?}", p.simd, paths[0].simd);
+            }
+        }
     }
 
     #[test]

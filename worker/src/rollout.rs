@@ -70,6 +70,8 @@ pub struct Roller {
     layout: PolicyLayout,
     policy: Option<Policy>,
     params: Vec<f32>,
+    /// The forward pass's vector unit (every one gives the same bits).
+    simd: crate::Simd,
 }
 
 impl Roller {
@@ -80,7 +82,13 @@ impl Roller {
             layout.obs_dim == task.obs_dim() && layout.act_dim == task.act_dim(),
             "policy layout {layout:?} does not fit {task}"
         );
-        Roller { env, layout, policy: None, params: Vec::new() }
+        Roller { env, layout, policy: None, params: Vec::new(), simd: crate::Simd::detect() }
+    }
+
+    /// Uses `simd` for the policies built from now on (benchmarks compare the vector units).
+    pub fn set_simd(&mut self, simd: crate::Simd) {
+        self.simd = simd;
+        self.policy = None;
     }
 
     /// The policy layout rollouts use.
@@ -193,7 +201,7 @@ impl Roller {
         self.params[n..keep].copy_from_slice(&blob[n..keep]);
         match self.policy.as_mut() {
             Some(p) => p.load(&self.params)?,
-            None => self.policy = Some(Policy::new(self.layout, &self.params)?),
+            None => self.policy = Some(Policy::with_simd(self.layout, &self.params, self.simd)?),
         }
         Ok(())
     }

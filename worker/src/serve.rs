@@ -48,7 +48,7 @@ const FETCH_TIMEOUT: Duration = Duration::from_secs(30);
 pub fn serve(opts: Options) -> anyhow::Result<()> {
     anyhow::ensure!(opts.slots >= 1, "a worker needs at least one slot");
     let id = crate::session::fresh_id('w');
-    info!(worker = %id, router = %opts.router, "connecting; waiting until the learner's router answers");
+    info!(worker = %id, router = %opts.router, slots = opts.slots, "connecting; waiting until the learner's router answers");
     let Some(session) = connect(opts.zenoh, &opts.router)? else {
         info!(worker = %id, "stopped before the router answered");
         return Ok(());

@@ -381,9 +381,11 @@ impl<E: Evaluator> Trainer<E> {
         };
         let n = self.layout.individual_len();
         let lambda = self.lambda as f32;
-        // The RL individuals: the SAC actor as the previous phase left it.
+        // The RL individuals: the SAC actor as the previous phase left it. The whole actor blob
+        // (its log-std head too, which a deterministic rollout ignores) is the blob this phase's
+        // exploration episodes run, so workers fetch it once per generation, not twice.
         if let Some(sac) = &self.sac {
-            let actor: Arc<[f32]> = Arc::from(&sac.actor_blob()[..n]);
+            let actor: Arc<[f32]> = Arc::from(sac.actor_blob());
             tasks[..comp.rl].iter_mut().for_each(|t| t.blob = actor.clone());
         }
         let rl = self.evaluator.submit(tasks[..comp.rl].to_vec())?;
@@ -398,7 +400,7 @@ impl<E: Evaluator> Trainer<E> {
         // Exact parameters of an individual: its base plus its mutation.
         let exact = |i: usize| {
             let mut theta = vec![0f32; n];
-            noise.perturb(&tasks[i].blob, tasks[i].noise_seed, tasks[i].sign * lambda, &mut theta);
+            noise.perturb(&tasks[i].blob[..n], tasks[i].noise_seed, tasks[i].sign * lambda, &mut theta);
             theta
         };
         let every = self.cfg.diversity_every;

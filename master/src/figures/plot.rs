@@ -113,7 +113,9 @@ where
     let (x0, x1) = (all(|s| &s.x).fold(f64::INFINITY, f64::min), all(|s| &s.x).fold(f64::NEG_INFINITY, f64::max));
     let (y0, y1) = (all(|s| &s.lo).fold(f64::INFINITY, f64::min), all(|s| &s.hi).fold(f64::NEG_INFINITY, f64::max));
     anyhow::ensure!(x0.is_finite() && y0.is_finite(), "nothing to draw in {:?}", p.title);
-    let pad = ((y1 - y0) * 0.05).max(1e-9);
+    // Counts (N_RL, RL_Flag of one seed) get integer ticks and half a step of room either side.
+    let y_counted = p.series.iter().all(|s| s.lo.iter().chain(&s.hi).all(|v| v.fract() == 0.0));
+    let pad = if y_counted { 0.5 } else { ((y1 - y0) * 0.05).max(1e-9) };
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, ("sans-serif", 18))
         .margin(8)
@@ -123,12 +125,15 @@ where
         .map_err(err)?;
     let (x_range, y_range) = (x1 - x0, y1 - y0 + 2.0 * pad);
     // Generations are counted: integer ticks, at most one per generation.
-    let counted = p.x_label == "generation";
-    let x_tick = move |v: &f64| if counted { format!("{v:.0}") } else { tick(*v, x_range) };
-    let y_tick = move |v: &f64| tick(*v, y_range);
+    let x_counted = p.x_label == "generation";
+    let integer = |v: f64| if (v - v.round()).abs() < 1e-6 { format!("{v:.0}") } else { String::new() };
+    let x_tick = move |v: &f64| if x_counted { integer(*v) } else { tick(*v, x_range) };
+    let y_tick = move |v: &f64| if y_counted && y_range < 1e4 { integer(*v) } else { tick(*v, y_range) };
+    let y_labels = if y_counted { (y1 - y0 + 1.0).clamp(2.0, 10.0) as usize } else { 10 };
     chart
         .configure_mesh()
-        .x_labels(if counted { (x_range as usize + 1).min(10) } else { 10 })
+        .x_labels(if x_counted { (x_range as usize + 1).min(10) } else { 10 })
+        .y_labels(y_labels)
         .x_desc(p.x_label.as_str())
         .y_desc(p.y_label.as_str())
         .x_label_formatter(&x_tick)
