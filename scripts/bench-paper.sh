@@ -22,9 +22,10 @@ is at most that), and sac runs 1000-update generations after its 10,000 random s
 early it gets fewer updates: the report gives the real count behind every number).
 
 Time: on a 2-core machine of this project (one local worker, torch on both cores), a cell of
-100,000 updates takes about 20-25 minutes on HalfCheetah-v5: aesac and esac about 12-13 s a
-generation, sac about 13 s (updates dominate); 9 cells about 3.5 hours. Other work on the
-machine slows the cells down and shows in their wall times.
+100,000 updates takes 10-25 minutes on HalfCheetah-v5, depending on the machine: measured alone
+on one, aesac 5.9 s a generation (about 10 minutes a cell), esac 6.3 s (11 minutes), sac 5.2 s
+(9.5 minutes); on a slower one about 12-13 s a generation (20-25 minutes). 9 cells: 1.5-3.5
+hours. Other work on the machine slows the cells down and shows in their wall times.
 
 After each finished cell its policies are evaluated (aerl eval: eval.json) and its small
 outputs (config.toml, metrics.jsonl, eval.json: never checkpoints or policies) copied to --results (default docs/results/paper), and cells found

@@ -2,9 +2,10 @@
 //! reward, transitions recorded; the policy built once), of a bare `mj_step` loop replaying the same episodes' actions
 //! with the same frame skip and resets in the same process, and of Gymnasium + a NumPy MLP
 //! policy (`worker/benches/gym_numpy.py`), with the ratios. Target: rollout >= 0.85 x bare.
-//! The rollout is timed with the widest vector unit of this CPU and with AVX2 (all give the
-//! same bits), so the two can be compared in one run.
-//! `rebuild ms` is the per-rollout cost of rebuilding a mutated individual from its seed.
+//! The rollout is timed on the vector unit workers use (AVX2 where present) and, where the CPU
+//! has it, on AVX-512 (all give the same bits), so the two can be compared in one run.
+//! `rebuild ms` is the per-rollout cost of rebuilding a mutated individual from its seed;
+//! `fwd us` one forward pass alone, `step us` the bare physics of one env step.
 //!
 //! Run: `scripts/bench-rollout.sh [STEPS]` (sources the set-up, builds in release, runs this).
 
@@ -25,10 +26,10 @@ fn main() {
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/gym_numpy.py");
     println!("{steps} env steps per measurement, one thread; the Rust loops best of {ROUNDS}, taken in turns\n");
     println!(
-        "{:<20} {:>12} {:>12} {:>8} {:>12} {:>9} {:>12} {:>11}",
-        "task", "rollout/s", "bare/s", "ratio", "gym+np/s", "vs gym", "rebuild ms", "avx2 ratio"
+        "{:<20} {:>12} {:>12} {:>8} {:>12} {:>9} {:>12} {:>11} {:>8} {:>8}",
+        "task", "rollout/s", "bare/s", "ratio", "gym+np/s", "vs gym", "rebuild ms", "avx512", "fwd us", "step us"
     );
-    println!("(rollout/s with {:?}, the widest vector unit here)", aerl_worker::Simd::detect());
+    println!("(rollout/s on {:?}, what workers use here; avx512: the ratio on AVX-512)", aerl_worker::Simd::detect());
     for task in Task::ALL {
         let mut roller = Roller::new(Env::new(task, &assets).unwrap(), PolicyLayout::paper(task.obs_dim(), task.act_dim()));
         let layout = roller.layout();
@@ -77,10 +78,10 @@ fn main() {
             }
             n as f64 / t0.elapsed().as_secs_f64()
         };
-        // Rollouts (widest vector unit, then AVX2 where there is more) and bare physics, taken in
+        // Rollouts (the vector unit workers use, then AVX-512 where there is one) and bare physics, taken in
         // turns so that a machine whose speed drifts affects all three alike; the best of each.
-        let widest = aerl_worker::Simd::detect();
-        let simds = if widest == aerl_worker::Simd::Avx512 { vec![widest, aerl_worker::Simd::Avx2] } else { vec![widest] };
+        let used = aerl_worker::Simd::detect();
+        let simds = if aerl_worker::Simd::available().contains(&aerl_worker::Simd::Avx512) { vec![used, aerl_worker::Simd::Avx512] } else { vec![used] };
         let (mut best, mut best_bare) = (vec![0.0f64; simds.len()], 0.0f64);
         for _ in 0..ROUNDS {
             for (k, &simd) in simds.iter().enumerate() {
@@ -93,13 +94,21 @@ fn main() {
         roller.set_simd(aerl_worker::Simd::detect());
         roller.prepare(&req).unwrap();
         let best_rollout = best[0];
-        let avx2 = (simds.len() > 1).then(|| best[1]);
+        let avx512 = (simds.len() > 1).then(|| best[1]);
         // Rebuilding a mutated individual from its seed (once per rollout in a generation).
         let t0 = Instant::now();
         for s in 0..20 {
             roller.prepare(&RolloutRequest { noise_seed: s, lambda: 0.05, ..req }).unwrap();
         }
         let rebuild_ms = t0.elapsed().as_secs_f64() * 1e3 / 20.0;
+        // The forward alone, one observation after another, beside the physics of one env step.
+        let mut policy = aerl_worker::Policy::new(layout, &blob).unwrap();
+        let mut obs = vec![0.1f64; layout.obs_dim];
+        let t0 = Instant::now();
+        for i in 0..20_000 {
+            obs[i % layout.obs_dim] = policy.mean(&obs)[0] as f64;
+        }
+        let forward_us = t0.elapsed().as_secs_f64() * 1e6 / 20_000.0;
         let out = Command::new(&python)
             .args([peer, task.id(), &steps.to_string()])
             .env_remove("OPENBLAS_CORETYPE")
@@ -112,7 +121,7 @@ fn main() {
         let text = String::from_utf8_lossy(&out.stdout);
         let gym: f64 = text.split(':').nth(1).and_then(|v| v.trim().trim_end_matches('}').trim().parse().ok()).expect("peer output");
         println!(
-            "{:<20} {:>12.0} {:>12.0} {:>7.3}x {:>12.0} {:>8.1}x {:>12.2} {:>10}",
+            "{:<20} {:>12.0} {:>12.0} {:>7.3}x {:>12.0} {:>8.1}x {:>12.2} {:>10} {:>8.2} {:>8.2}",
             task.id(),
             best_rollout,
             best_bare,
@@ -120,7 +129,9 @@ fn main() {
             gym,
             best_rollout / gym,
             rebuild_ms,
-            avx2.map_or("-".to_string(), |a| format!("{:.3}x", a / best_bare))
+            avx512.map_or("-".to_string(), |a| format!("{:.3}x", a / best_bare)),
+            forward_us,
+            1e6 / best_bare
         );
     }
 }

@@ -68,7 +68,7 @@ impl Dense {
             let acc = &mut acc[..b];
             acc.copy_from_slice(bias);
             // SAFETY: each kernel runs only where its instructions were detected at run time
-            // (`Simd::detect`); the slices have the lengths the kernels read.
+            // (`Simd::available`); the slices have the lengths the kernels read.
             #[cfg(target_arch = "x86_64")]
             match (simd, b) {
                 (Simd::Avx512, 128) => unsafe { kernel_avx512::<8>(x, wb, acc) },
@@ -144,7 +144,7 @@ unsafe fn kernel_avx512<const K: usize>(x: &[f32], w: &[f32], acc: &mut [f32]) {
     }
 }
 
-/// The widest vector unit the forward pass uses on this CPU (all give the same bits).
+/// A vector unit the forward pass can run on (all give the same bits).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Simd {
     Portable,
@@ -153,25 +153,33 @@ pub enum Simd {
 }
 
 impl Simd {
-    /// The widest one this CPU has.
+    /// The one rollouts use on this CPU: AVX2 where present, even beside AVX-512. Measured with
+    /// `scripts/bench-rollout.sh` on a 2-core AVX-512 Xeon, the AVX-512 path made every task's
+    /// rollout 3-5% slower: the forward is bound by loading its weights (a quarter of a megabyte
+    /// for the paper's network), not by arithmetic, and 512-bit instructions lower the clock
+    /// the physics then runs at.
     pub fn detect() -> Simd {
+        match Simd::available()[..] {
+            [Simd::Avx512, ..] => Simd::Avx2,
+            [top, ..] => top,
+            [] => Simd::Portable,
+        }
+    }
+
+    /// Every one this CPU has, widest first (for tests and benchmarks that compare the paths).
+    pub fn available() -> Vec<Simd> {
+        let mut all = Vec::new();
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
-                return Simd::Avx512;
+                all.push(Simd::Avx512);
             }
             if std::arch::is_x86_feature_detected!("avx2") {
-                return Simd::Avx2;
+                all.push(Simd::Avx2);
             }
         }
-        Simd::Portable
-    }
-
-    /// This level and every narrower one, widest first (for tests that compare the paths).
-    pub fn available() -> Vec<Simd> {
-        let all = [Simd::Avx512, Simd::Avx2, Simd::Portable];
-        let top = all.iter().position(|&s| s == Simd::detect()).unwrap();
-        all[top..].to_vec()
+        all.push(Simd::Portable);
+        all
     }
 }
 
@@ -193,7 +201,7 @@ pub struct Policy {
 
 impl Policy {
     /// A policy of this layout with parameters `params` (individual or actor length), on the
-    /// widest vector unit of this CPU.
+    /// vector unit [`Simd::detect`] picks.
     pub fn new(layout: PolicyLayout, params: &[f32]) -> Result<Self, PolicyError> {
         Policy::with_simd(layout, params, Simd::detect())
     }
