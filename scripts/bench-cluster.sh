@@ -53,7 +53,7 @@ done
 
 echo "== learner overhead and bytes: N_ALL = 10, the paper's (256, 256) network on HalfCheetah-v5, 1 worker"
 for preset in es aesac; do
-    "$aerl" train --preset "$preset" --env HalfCheetah-v5 --generations 6 --set checkpoint_every=0 \
+    "$aerl" train --preset "$preset" --env HalfCheetah-v5 --generations 12 --set checkpoint_every=0 \
         --local-workers 1 --run-dir "$out/o-$preset" 2>/dev/null
     summary "$out/o-$preset" "$preset, HalfCheetah-v5" 10
 done

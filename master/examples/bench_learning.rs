@@ -45,7 +45,7 @@ fn main() -> anyhow::Result<()> {
             let mut ev = InProcess::new(cfg.task()?, cfg.layout()?, &assets, 0)?;
             let blob: Arc<[f32]> = Arc::from(&actor[..n]);
             let tasks: Vec<EvalTask> = (0..10)
-                .map(|k| EvalTask::unmutated(blob.clone(), Mode::Deterministic, 1_000_000 + k, false))
+                .map(|k| EvalTask::unmutated(blob.clone().into(), Mode::Deterministic, 1_000_000 + k, false))
                 .collect();
             let r = ev.evaluate(tasks)?.iter().map(|r| r.fitness).sum::<f64>() / 10.0;
             let row = last.unwrap();

@@ -4,7 +4,9 @@
 //! - for every `N_RL` the adaptive module can choose, the ES update takes complete pairs only:
 //!   a lone individual is ranked and may become an elite, but adds no term to the gradient;
 //! - a triggered SAC phase runs the updates of every generation since the previous phase;
-//! - the temperature's loss is logged.
+//! - the temperature's loss is logged;
+//! - every task's base, rebuilt from its recipe over published blobs alone (as a worker does),
+//!   is bit for bit the base the learner ranks and mutates.
 //!
 //! A recording evaluator sees every task the trainer submits and every result, and the test
 //! recomputes what the trainer must have done from them.
@@ -123,6 +125,58 @@ fn mirrored_pairs_share_their_base_and_their_episode_seed() {
             }
         }
     }
+}
+
+/// What a worker is sent: the ES mean and the actor as blobs, and every other base (crossover
+/// children, with elites of any kind as parents) as a recipe over earlier blobs. Rebuilt from
+/// the recipe alone, each is the learner's base bit for bit, and so is every individual.
+#[test]
+fn seed_described_bases_rebuild_the_learners_exact_parameters() {
+    let mut cfg = small("aesac");
+    cfg.generations = 10;
+    let layout = cfg.layout().unwrap();
+    let n = layout.individual_len();
+    let (mut t, log) = trainer(&cfg);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+    let mut published: Vec<Vec<u32>> = Vec::new();
+    let mut crossover_recipes = 0;
+    // The individuals of the previous generation: an elite whose recipe would grow too long
+    // goes out as a blob of its exact parameters.
+    let mut previous: Vec<Vec<u32>> = Vec::new();
+    for g in 0..cfg.generations {
+        t.step().unwrap();
+        let (tasks, _) = population(&log);
+        for task in &tasks {
+            if let Some(blob) = task.blob.recipe.as_blob() {
+                published.push(bits(blob));
+            }
+        }
+        published.extend(previous.drain(..));
+        for (i, task) in tasks.iter().enumerate() {
+            let recipe = &task.blob.recipe;
+            assert!(recipe.steps.len() <= aerl_proto::recipe::MAX_RECIPE_STEPS, "generation {g}, task {i}: {} steps", recipe.steps.len());
+            if recipe.as_blob().is_some() {
+                continue;
+            }
+            for leaf in recipe.blobs() {
+                assert!(published.contains(&bits(leaf)), "generation {g}, task {i}: its recipe reads a blob that is no mean, actor or elite");
+            }
+            crossover_recipes += 1;
+            let mut exact = vec![0f32; n];
+            aerl_proto::noise::perturb(&task.blob[..n], task.noise_seed, task.sign * task.lambda, &mut exact);
+            previous.push(bits(&exact));
+            let rebuilt = recipe.build(&layout).unwrap();
+            assert_eq!(bits(&rebuilt), bits(&task.blob), "generation {g}, task {i}: the rebuilt base differs from the learner's");
+            // The individual itself, as a worker mutates it and as the learner ranks it.
+            let mut worker = vec![0f32; n];
+            aerl_proto::noise::perturb(&rebuilt[..n], task.noise_seed, task.sign * task.lambda, &mut worker);
+            let mut learner = vec![0f32; n];
+            NoiseTable::new([task.noise_seed], n).perturb(&task.blob[..n], task.noise_seed, task.sign * task.lambda, &mut learner);
+            assert_eq!(bits(&worker), bits(&learner), "generation {g}, task {i}: the individuals differ");
+        }
+    }
+    // Four crossover individuals per generation from generation 1 on.
+    assert_eq!(crossover_recipes, 4 * (cfg.generations as usize - 1));
 }
 
 /// For every `N_RL` in `[l_min N_ALL, l_max N_ALL]` and both gradient options: the ES mean moves

@@ -40,7 +40,7 @@ fn mean_return(cfg: &Config, individual: &[f32]) -> f64 {
     let mut ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets, 0).unwrap();
     let blob: Arc<[f32]> = Arc::from(individual);
     let tasks: Vec<EvalTask> = (0..5)
-        .map(|k| EvalTask::unmutated(blob.clone(), Mode::Deterministic, 0xe7a1 + k, false))
+        .map(|k| EvalTask::unmutated(blob.clone().into(), Mode::Deterministic, 0xe7a1 + k, false))
         .collect();
     ev.evaluate(tasks).unwrap().iter().map(|r| r.fitness).sum::<f64>() / 5.0
 }

@@ -44,11 +44,13 @@ fn rows_account_for_every_step_update_and_individual() {
         assert!((2..=5).contains(&row.n_rl), "N_RL {} outside [l_min, l_max] * N_ALL", row.n_rl);
         assert_eq!(row.best_fitness, row.fitness.iter().cloned().fold(f64::MIN, f64::max));
     }
-    // Updates only once the replay holds start_steps, then exactly sac_updates_per_phase per phase.
+    // Updates only once the replay holds start_steps, then sac_updates_per_phase for each
+    // generation the phase owes (a phase after skipped ones catches up; tests/fidelity.rs checks
+    // how many it owes).
     let mut updates = 0;
     for row in &r {
         let grew = row.sac_updates - updates;
-        assert!(grew == 0 || grew == 10, "a phase ran {grew} updates");
+        assert!(grew % 10 == 0 && grew == row.phase_updates, "a phase ran {grew} updates, its row says {}", row.phase_updates);
         if grew > 0 {
             assert!(row.sac_phase);
             // The direction term is on for the first direction_steps = 4 updates only.

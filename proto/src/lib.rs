@@ -6,6 +6,8 @@
 //! - [`detmath`]: `ln`, `exp`, `tanh` from IEEE-754 basic operations only, so that every machine
 //!   computes the same bits (the platform's libm is not bound to).
 //! - [`codec`]: the wire codec (serde + bincode 2) behind one pair of functions.
+//! - [`recipe`]: how a base vector is made from blobs (mutation, crossover), so that learner and
+//!   workers build the same individual from a few seeds.
 //! - [`messages`]: blobs, tasks and results, versioned, size-limited and checked on receipt.
 //! - [`keys`]: the Zenoh key expressions, namespaced by run and worker.
 
@@ -15,6 +17,7 @@ pub mod keys;
 pub mod layout;
 pub mod messages;
 pub mod noise;
+pub mod recipe;
 
 /// Version of the learner-worker protocol; every message carries it.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;

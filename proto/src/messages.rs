@@ -1,9 +1,10 @@
 //! The messages between learner and workers, and the checks every receiver runs on them.
 //!
-//! Per generation the learner publishes each distinct base parameter vector once, as a
-//! content-addressed [`Blob`] (workers fetch the ones they miss and cache them), then sends
-//! small [`TaskSpec`]s that name a blob and a mutation. A worker rebuilds
-//! `blob + sign * lambda * eps(noise_seed)` itself, rolls out one episode and answers with a
+//! Per generation the learner publishes each distinct blob once, content-addressed (workers
+//! fetch the ones they miss and cache them): the ES mean and the SAC actor. Then it sends small
+//! [`TaskSpec`]s that name a base, as a [`Recipe`] over blobs (a crossover child is its elite,
+//! the mean and a mask seed), and a mutation. A worker builds the base and
+//! `base + sign * lambda * eps(noise_seed)` itself, rolls out one episode and answers with a
 //! [`TaskResult`]. Everything a result depends on is in the task, so a re-issued task gives the
 //! same result on any worker.
 //!
@@ -16,6 +17,7 @@ use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use crate::PROTOCOL_VERSION;
 use crate::codec::{self, CodecError};
 use crate::layout::PolicyLayout;
+use crate::recipe::Recipe;
 
 /// Episodes end at this many steps (Gymnasium's `TimeLimit` for the v5 MuJoCo tasks).
 pub const MAX_EPISODE_STEPS: u32 = 1000;
@@ -75,10 +77,21 @@ impl BlobId {
     /// The address of `values`.
     pub fn of(values: &[f32]) -> Self {
         let mut h = xxhash_rust::xxh3::Xxh3::new();
-        for v in values {
-            h.update(&v.to_le_bytes());
+        // Little-endian bytes, a chunk at a time (one hasher call per value is 10x slower).
+        let mut bytes = [0u8; 4 * 1024];
+        for chunk in values.chunks(1024) {
+            for (b, v) in bytes.chunks_exact_mut(4).zip(chunk) {
+                b.copy_from_slice(&v.to_le_bytes());
+            }
+            h.update(&bytes[..4 * chunk.len()]);
         }
         BlobId(h.digest128())
+    }
+
+    /// The address under which a worker caches what `recipe` builds for `layout` (the hash of
+    /// both, encoded; a domain of its own, apart from the blobs' values).
+    pub fn of_recipe(recipe: &Recipe<BlobId>, layout: &PolicyLayout) -> Result<Self, CodecError> {
+        Ok(BlobId(xxhash_rust::xxh3::xxh3_128(&codec::encode(&("recipe", recipe, layout))?)))
     }
 }
 
@@ -115,8 +128,8 @@ pub struct TaskSpec {
     /// `task_set_id`): a worker with other physics would break reproducibility.
     pub task_set: u64,
     pub layout: PolicyLayout,
-    /// The base parameters.
-    pub blob: BlobId,
+    /// The base parameters: a blob, or how to make them from blobs.
+    pub base: Recipe<BlobId>,
     /// Seed of the mutation noise `eps`.
     pub noise_seed: u64,
     /// Mirror sign `s`, +1 or -1.
@@ -210,9 +223,9 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], limit: usize, run: Option<&str>
 }
 
 impl TaskSpec {
-    /// The length a blob must have for this task's mode: the actor blob for `Stochastic`, an
+    /// The length a base must have for this task's mode: the actor blob for `Stochastic`, an
     /// individual or an actor blob otherwise.
-    pub fn blob_fits(&self, len: usize) -> bool {
+    pub fn base_fits(&self, len: usize) -> bool {
         let l = self.layout;
         match self.mode {
             Mode::Stochastic => len == l.actor_len(),
@@ -220,7 +233,7 @@ impl TaskSpec {
         }
     }
 
-    /// Checks the fields a receiver cannot trust: sign, lambda, layout size.
+    /// Checks the fields a receiver cannot trust: sign, lambda, layout size, the base's recipe.
     pub fn check(&self) -> Result<(), WireError> {
         let bad = |m: String| Err(WireError::Invalid(m));
         if self.sign != 1.0 && self.sign != -1.0 {
@@ -234,7 +247,7 @@ impl TaskSpec {
         if !dims_ok || l.hidden.iter().any(|h| !(1..=4096).contains(h)) || l.actor_len() * 4 > MAX_BLOB_BYTES {
             return bad(format!("task {}: policy layout {l:?} is out of range", self.id));
         }
-        Ok(())
+        self.base.check().map_err(|e| WireError::Invalid(format!("task {}: {e}", self.id)))
     }
 }
 
@@ -291,7 +304,7 @@ mod tests {
             env: "Hopper-v5".into(),
             task_set: 1,
             layout: PolicyLayout { obs_dim: 3, act_dim: 2, hidden: [4, 4] },
-            blob: BlobId::of(&[1.0, 2.0]),
+            base: Recipe::crossover(Recipe::blob(BlobId::of(&[1.0, 2.0])).mutated(3, 0.02), Recipe::blob(BlobId::of(&[3.0])), 4),
             noise_seed: 5,
             sign: -1.0,
             lambda: 0.01,
@@ -340,6 +353,10 @@ mod tests {
         assert_eq!(a, BlobId::of(&[1.0, 2.0, 3.0]));
         assert_ne!(a, BlobId::of(&[1.0, 2.0, 3.0000002]));
         assert_ne!(BlobId::of(&[0.0]), BlobId::of(&[-0.0]));
+        // Chunked hashing is the hash of the whole byte string.
+        let long: Vec<f32> = (0..2500).map(|i| i as f32 * 0.5).collect();
+        let bytes: Vec<u8> = long.iter().flat_map(|v| v.to_le_bytes()).collect();
+        assert_eq!(BlobId::of(&long).0, xxhash_rust::xxh3::xxh3_128(&bytes));
         assert_eq!(a.to_string().parse::<BlobId>().unwrap(), a);
         assert!("xyz".parse::<BlobId>().is_err());
     }
@@ -380,5 +397,8 @@ mod tests {
         let mut s = spec(false);
         s.layout.hidden = [1 << 20, 4];
         assert!(s.check().is_err());
+        let mut s = spec(false);
+        s.base.steps.pop();
+        assert!(s.check().unwrap_err().to_string().contains("leave 2 vectors"));
     }
 }

@@ -1,6 +1,7 @@
 //! The worker process: a Zenoh client that advertises its rollout slots with a liveliness token,
 //! takes tasks from any learner on its router, fetches (and caches) the blobs they name,
-//! rebuilds each individual from its seed, runs the episode and puts the result back.
+//! builds each task's base from its recipe and its individual from its seed, runs the episode
+//! and puts the result back.
 //!
 //! A worker holds no state a learner needs: killed at any moment, its tasks are re-issued. On
 //! SIGTERM it withdraws its token, finishes the episodes it is running, answers them and exits.
@@ -16,6 +17,7 @@ use aerl_proto::PROTOCOL_VERSION;
 use aerl_proto::keys::{self, WorkerAd};
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::messages::{self, Blob, BlobId, Outcome, TaskResult, TaskSpec, WireError};
+use aerl_proto::recipe::Recipe;
 use anyhow::Context;
 use tracing::{debug, info, warn};
 use zenoh::qos::CongestionControl;
@@ -39,8 +41,9 @@ pub struct Options {
     pub step_sleep: Duration,
 }
 
-/// Blobs kept per worker (the bases of about two generations).
-const CACHE_BLOBS: usize = 16;
+/// Blobs and built bases kept per worker: a generation adds its mean, its actor and its
+/// crossover children, and recipes read blobs of up to three generations back.
+const CACHE_BLOBS: usize = 32;
 /// How long a blob fetch may take before the task is refused (and re-issued by the learner).
 const FETCH_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -175,11 +178,23 @@ impl RouterLink {
     }
 }
 
-/// Bounded blob cache, oldest out first.
+/// Bounded cache of blobs and built bases, oldest out first.
 #[derive(Default)]
 struct Cache {
     blobs: HashMap<BlobId, Arc<[f32]>>,
     order: VecDeque<BlobId>,
+}
+
+impl Cache {
+    fn insert(&mut self, id: BlobId, values: Arc<[f32]>) {
+        if self.blobs.insert(id, values).is_none() {
+            self.order.push_back(id);
+        }
+        while self.order.len() > CACHE_BLOBS {
+            let old = self.order.pop_front().unwrap();
+            self.blobs.remove(&old);
+        }
+    }
 }
 
 /// What the slot threads share.
@@ -266,9 +281,9 @@ impl Slots {
         if (l.obs_dim, l.act_dim) != (task.obs_dim(), task.act_dim()) {
             return Err(format!("layout {l:?} does not fit {task} ({} obs, {} act)", task.obs_dim(), task.act_dim()));
         }
-        let blob = self.blob(run, spec.blob)?;
-        if !spec.blob_fits(blob.len()) {
-            return Err(format!("blob {} of {} values does not fit layout {l:?} in mode {:?}", spec.blob, blob.len(), spec.mode));
+        let blob = self.base(run, &spec.base, &l)?;
+        if !spec.base_fits(blob.len()) {
+            return Err(format!("a base of {} values does not fit layout {l:?} in mode {:?}", blob.len(), spec.mode));
         }
         let roller = match rollers.entry((task, l)) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
@@ -295,11 +310,32 @@ impl Slots {
         Ok(Outcome::Done { fitness: r.fitness, steps: r.steps, terminated: r.terminated, transitions: r.transitions, seconds })
     }
 
+    /// The base a recipe makes, from the cache or built from its blobs (a pair of mirrored
+    /// tasks shares one base, so the second finds it built).
+    fn base(&self, run: &str, recipe: &Recipe<BlobId>, layout: &PolicyLayout) -> Result<Arc<[f32]>, String> {
+        if let Some(&id) = recipe.as_blob() {
+            return self.blob(run, id);
+        }
+        // A built base is cached under the hash of its recipe and layout.
+        let key = BlobId::of_recipe(recipe, layout).map_err(|e| e.to_string())?;
+        if let Some(b) = self.cached(key) {
+            return Ok(b);
+        }
+        let blobs = recipe.try_map(|&id| self.blob(run, id))?;
+        let built: Arc<[f32]> = blobs.build(layout).map_err(|e| e.to_string())?.into_owned().into();
+        self.cache.lock().unwrap().insert(key, built.clone());
+        Ok(built)
+    }
+
+    fn cached(&self, id: BlobId) -> Option<Arc<[f32]>> {
+        self.cache.lock().unwrap().blobs.get(&id).cloned()
+    }
+
     /// The blob `id` of `run`, from the cache or fetched from the learner (and checked against
     /// its address).
     fn blob(&self, run: &str, id: BlobId) -> Result<Arc<[f32]>, String> {
-        if let Some(b) = self.cache.lock().unwrap().blobs.get(&id) {
-            return Ok(b.clone());
+        if let Some(b) = self.cached(id) {
+            return Ok(b);
         }
         let replies = self
             .session
@@ -319,14 +355,7 @@ impl Slots {
             match messages::decode::<Blob>(&sample.payload().to_bytes(), messages::MAX_BLOB_BYTES, Some(run)) {
                 Ok((_, b)) if b.id == id && BlobId::of(&b.values) == id => {
                     let values: Arc<[f32]> = b.values.into();
-                    let mut c = self.cache.lock().unwrap();
-                    if c.blobs.insert(id, values.clone()).is_none() {
-                        c.order.push_back(id);
-                    }
-                    while c.order.len() > CACHE_BLOBS {
-                        let old = c.order.pop_front().unwrap();
-                        c.blobs.remove(&old);
-                    }
+                    self.cache.lock().unwrap().insert(id, values.clone());
                     return Ok(values);
                 }
                 Ok(_) => last = format!("blob {id}: the reply does not hash to its address"),

@@ -1,8 +1,7 @@
 //! The population of one generation: its composition (`N_RL` RL, `N_CX` crossover, the rest ES
-//! individuals), mirrored noise pairs, ranking, and neuron-wise crossover.
+//! individuals), mirrored noise pairs and ranking. Crossover itself is in
+//! [`aerl_proto::recipe`], which workers run too.
 
-use aerl_proto::layout::PolicyLayout;
-use aerl_proto::noise::NoiseRng;
 use serde::Serialize;
 
 /// What kind of individual a population slot holds.
@@ -112,22 +111,6 @@ pub fn ranks(fitness: &[f64]) -> Vec<usize> {
     rank
 }
 
-/// Neuron-wise uniform crossover into `out`: for every layer of the individual, each output
-/// unit's weight row and bias come from `elite` with probability 0.5, else from `mean`.
-pub fn crossover(layout: &PolicyLayout, elite: &[f32], mean: &[f32], rng: &mut NoiseRng, out: &mut [f32]) {
-    let n = layout.individual_len();
-    assert!(elite.len() == n && mean.len() == n && out.len() == n, "crossover takes individuals of {n} parameters");
-    for layer in layout.individual_layers() {
-        for o in 0..layer.outputs {
-            let parent = if rng.uniform() < 0.5 { elite } else { mean };
-            let row = layer.offset + o * layer.inputs;
-            out[row..row + layer.inputs].copy_from_slice(&parent[row..row + layer.inputs]);
-            let b = layer.bias_offset() + o;
-            out[b] = parent[b];
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -172,32 +155,5 @@ mod tests {
         assert_eq!(ranks(&[3.0, 9.0, 3.0, -1.0]), vec![2, 1, 3, 4]);
         assert_eq!(ranks(&[f64::NAN, 0.0, 5.0]), vec![3, 2, 1]);
         assert_eq!(ranks(&[]), Vec::<usize>::new());
-    }
-
-    #[test]
-    fn crossover_children_hold_each_neuron_from_exactly_one_parent() {
-        let layout = PolicyLayout { obs_dim: 3, act_dim: 2, hidden: [40, 30] };
-        let n = layout.individual_len();
-        let elite: Vec<f32> = (0..n).map(|i| i as f32).collect();
-        let mean: Vec<f32> = (0..n).map(|i| -(i as f32) - 1.0).collect();
-        let mut child = vec![0f32; n];
-        let mut rng = NoiseRng::new(4);
-        let (mut from_elite, mut units) = (0, 0);
-        for _ in 0..20 {
-            crossover(&layout, &elite, &mean, &mut rng, &mut child);
-            for layer in layout.individual_layers() {
-                for o in 0..layer.outputs {
-                    let row = layer.offset + o * layer.inputs;
-                    let idx: Vec<usize> = (row..row + layer.inputs).chain([layer.bias_offset() + o]).collect();
-                    let e = idx.iter().all(|&i| child[i] == elite[i]);
-                    let m = idx.iter().all(|&i| child[i] == mean[i]);
-                    assert!(e ^ m, "unit {o} of a layer mixes its parents");
-                    from_elite += e as usize;
-                    units += 1;
-                }
-            }
-        }
-        let share = from_elite as f64 / units as f64;
-        assert!((share - 0.5).abs() < 0.05, "elite share {share}");
     }
 }

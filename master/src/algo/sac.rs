@@ -107,15 +107,30 @@ impl Params {
         Params { flat, leaves, consts }
     }
 
+    /// `d loss / d params` per tensor, in flat order (undefined where `loss` does not depend
+    /// on a tensor: a zero gradient).
+    fn gradients(&self, loss: &Tensor) -> Vec<Tensor> {
+        Tensor::run_backward(&[loss], &self.leaves, false, false)
+    }
+
     /// `d loss / d params` as one flat tensor (zero where `loss` does not depend on a tensor).
     fn gradient(&self, loss: &Tensor) -> Tensor {
-        let grads = Tensor::run_backward(&[loss], &self.leaves, false, false);
-        let flat: Vec<Tensor> = grads
+        let flat: Vec<Tensor> = self
+            .gradients(loss)
             .iter()
             .zip(&self.leaves)
             .map(|(g, leaf)| if g.defined() { g.reshape([-1]) } else { leaf.detach().zeros_like().view([-1]) })
             .collect();
         Tensor::cat(&flat, 0)
+    }
+
+    /// One Adam step of `opt` on `d loss / d params`.
+    fn descend(&self, opt: &mut FlatAdam, loss: &Tensor) {
+        if self.flat.device() == Device::Cpu {
+            opt.step_cpu(&self.flat, &self.leaves, &self.gradients(loss));
+        } else {
+            opt.step(&self.flat, &self.gradient(loss));
+        }
     }
 }
 
@@ -265,8 +280,7 @@ impl Sac {
         });
         let q = Self::q(&self.critic.leaves, &batch.obs, &batch.act);
         let critic_loss: Tensor = (q.get(0).mse_loss(&y, Reduction::Mean) + q.get(1).mse_loss(&y, Reduction::Mean)) * 0.5;
-        let g = self.critic.gradient(&critic_loss);
-        self.critic_opt.step(&self.critic.flat, &g);
+        self.critic.descend(&mut self.critic_opt, &critic_loss);
 
         // Actor: E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best).
         let (a, logp) = self.sample(&batch.obs);
@@ -280,13 +294,11 @@ impl Sac {
             direction = d.double_value(&[]);
             actor_loss = actor_loss + d;
         }
-        let g = self.actor.gradient(&actor_loss);
-        self.actor_opt.step(&self.actor.flat, &g);
+        self.actor.descend(&mut self.actor_opt, &actor_loss);
 
         // Temperature: minimise -log_alpha (log pi + target entropy).
         let alpha_loss = -(&self.log_alpha.leaves[0] * (logp.detach() + self.target_entropy)).mean(Kind::Float);
-        let g = self.log_alpha.gradient(&alpha_loss);
-        self.alpha_opt.step(&self.log_alpha.flat, &g);
+        self.log_alpha.descend(&mut self.alpha_opt, &alpha_loss);
 
         tch::no_grad(|| {
             let _ = self.target.flat.lerp_(&self.critic.flat, tau);
@@ -465,6 +477,17 @@ fn keep_freed_heap() {
     }
 }
 
+/// The values of a contiguous f32 CPU tensor as a mutable slice.
+///
+/// # Safety
+/// The caller holds no other reference to the tensor's storage while the slice lives.
+unsafe fn cpu_f32<'a>(t: &'a Tensor) -> &'a mut [f32] {
+    assert!(t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous(), "a contiguous f32 CPU tensor");
+    let n = t.numel();
+    // SAFETY: `data_ptr` points at `n` f32 values (checked above) that live as long as `t`.
+    unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) }
+}
+
 fn to_vec(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(&t.detach().to_device(Device::Cpu).view([-1])).expect("f32 tensor")
 }
@@ -509,22 +532,62 @@ impl FlatAdam {
         FlatAdam { lr, m: param.detach().zeros_like(), v: param.detach().zeros_like(), t: 0 }
     }
 
-    /// With gradient `g`: `m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2;
-    /// p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
-    fn step(&mut self, param: &Tensor, g: &Tensor) {
+    /// Bias corrections of step `t` (after counting it): `(lr / (1 - b1^t), sqrt(1 - b2^t))`.
+    fn next_step(&mut self) -> (f64, f64) {
         self.t += 1;
         let bc1 = 1.0 - Self::BETA1.powi(self.t as i32);
         let bc2 = 1.0 - Self::BETA2.powi(self.t as i32);
-        let step = self.lr / bc1;
+        (self.lr / bc1, bc2.sqrt())
+    }
+
+    /// With gradient `g`: `m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2;
+    /// p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`, in torch operations (any device).
+    fn step(&mut self, param: &Tensor, g: &Tensor) {
+        let (step, sqrt_bc2) = self.next_step();
         tch::no_grad(|| {
             // In place, two temporaries: m, v as lerps towards g, g^2; then
             // p += m / d with d = -(sqrt(v) / sqrt(bc2) + eps) / step.
             let _ = self.m.lerp_(g, 1.0 - Self::BETA1);
             let _ = self.v.lerp_(&g.square(), 1.0 - Self::BETA2);
             let mut d = self.v.sqrt();
-            let _ = d.g_div_scalar_(bc2.sqrt()).g_add_scalar_(Self::EPS).g_mul_scalar_(-1.0 / step);
+            let _ = d.g_div_scalar_(sqrt_bc2).g_add_scalar_(Self::EPS).g_mul_scalar_(-1.0 / step);
             let _ = param.shallow_clone().addcdiv_(&self.m, &d);
         });
+    }
+
+    /// [`FlatAdam::step`] on the CPU in one pass over parameters, moments and the gradients
+    /// `grads` of the tensors `leaves` (flat order; an undefined gradient is zero), instead of
+    /// eight passes and a concatenation of torch operations: the same formula in f32.
+    fn step_cpu(&mut self, param: &Tensor, leaves: &[Tensor], grads: &[Tensor]) {
+        let (step, sqrt_bc2) = self.next_step();
+        let (b1, b2) = ((1.0 - Self::BETA1) as f32, (1.0 - Self::BETA2) as f32);
+        let (step, inv_sqrt_bc2, eps) = (step as f32, (1.0 / sqrt_bc2) as f32, Self::EPS as f32);
+        // SAFETY: parameters and moments are distinct contiguous f32 CPU tensors of their own
+        // storage (checked in `cpu_f32`), and no other reference to them lives during the loop.
+        let (p, m, v) = unsafe { (cpu_f32(param), cpu_f32(&self.m), cpu_f32(&self.v)) };
+        let mut off = 0;
+        for (leaf, g) in leaves.iter().zip(grads) {
+            let len = leaf.numel();
+            let g = g.defined().then(|| g.contiguous());
+            // SAFETY: a contiguous f32 CPU gradient of `len` values, read only.
+            let g: Option<&[f32]> = g.as_ref().map(|g| unsafe { &*cpu_f32(g) });
+            let (p, m, v) = (&mut p[off..off + len], &mut m[off..off + len], &mut v[off..off + len]);
+            let adam = |p: &mut f32, m: &mut f32, v: &mut f32, g: f32| {
+                *m += b1 * (g - *m);
+                *v += b2 * (g * g - *v);
+                *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
+            };
+            let pmv = p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut());
+            match g {
+                Some(g) => {
+                    assert_eq!(g.len(), len, "a gradient of its tensor's size");
+                    pmv.zip(g).for_each(|(((p, m), v), &g)| adam(p, m, v, g));
+                }
+                None => pmv.for_each(|((p, m), v)| adam(p, m, v, 0.0)),
+            }
+            off += len;
+        }
+        assert_eq!(off, p.len(), "the tensors must cover the parameters");
     }
 
     fn state(&self) -> AdamState {
@@ -540,5 +603,38 @@ impl FlatAdam {
         });
         self.t = s.t;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The one-pass CPU Adam is torch's Adam: the same moments and parameters as the
+    /// torch-operation step over several steps (to f32 rounding, which torch's fused
+    /// multiply-adds do their own way), an undefined gradient counting as zero.
+    #[test]
+    fn the_one_pass_cpu_adam_is_the_torch_operation_adam() {
+        let mut rng = NoiseRng::new(3);
+        let values: Vec<f32> = (0..700).map(|_| rng.standard_normal() as f32).collect();
+        let (a, b) = (Tensor::from_slice(&values), Tensor::from_slice(&values));
+        let leaves = [a.narrow(0, 0, 500), a.narrow(0, 500, 200)];
+        let (mut fused, mut reference) = (FlatAdam::new(&a, 3e-4), FlatAdam::new(&b, 3e-4));
+        for t in 0..6 {
+            let g: Vec<f32> = (0..700).map(|_| rng.standard_normal() as f32).collect();
+            let g = Tensor::from_slice(&g);
+            // Every other step the second tensor has no gradient.
+            let second = if t % 2 == 0 { g.narrow(0, 500, 200) } else { Tensor::new() };
+            let flat = if t % 2 == 0 { g.shallow_clone() } else { Tensor::cat(&[g.narrow(0, 0, 500), Tensor::zeros([200], (Kind::Float, Device::Cpu))], 0) };
+            fused.step_cpu(&a, &leaves, &[g.narrow(0, 0, 500), second]);
+            reference.step(&b, &flat);
+        }
+        for (what, x, y) in [("parameters", &a, &b), ("m", &fused.m, &reference.m), ("v", &fused.v, &reference.v)] {
+            let (x, y) = (to_vec(x), to_vec(y));
+            for (i, (p, q)) in x.iter().zip(&y).enumerate() {
+                assert!((p - q).abs() <= 1e-5 * q.abs().max(1e-3), "{what}[{i}]: {p} vs {q}");
+            }
+        }
+        assert!(to_vec(&a) != values, "the parameters moved");
     }
 }

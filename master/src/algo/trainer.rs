@@ -19,6 +19,7 @@ use std::time::Instant;
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::{NoiseRng, derive_seed};
+use aerl_proto::recipe::MAX_RECIPE_STEPS;
 use aerl_worker::{Mode, Rollout, Task};
 use anyhow::Context;
 
@@ -26,8 +27,8 @@ use crate::algo::adaptive::Adaptive;
 use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
 use crate::outputs::metrics::{Metrics, Row};
 use crate::algo::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
-use crate::runtime::evaluator::{Batch, EvalTask, Evaluator};
-use crate::algo::population::{Composition, Kind, Slot, crossover, ranks};
+use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
+use crate::algo::population::{Composition, Kind, Slot, ranks};
 use crate::algo::replay::Replay;
 use crate::algo::sac::{Direction, Sac, SacParams, UpdateStats};
 use crate::algo::schedule::mutation_rate;
@@ -78,8 +79,9 @@ pub struct Trainer<E: Evaluator> {
     /// `phi_ES`, the ES mean, and its Adam state.
     mean: Vec<f32>,
     es_adam: Adam,
-    /// Exact parameters of the previous generation's top `N_CX` individuals.
-    elites: Vec<Vec<f32>>,
+    /// The previous generation's top `N_CX` individuals: their exact parameters, and how
+    /// workers rebuild them (their base's recipe and their mutation).
+    elites: Vec<Base>,
     n_rl: usize,
     rl_flag: u32,
     lambda: f64,
@@ -196,7 +198,7 @@ impl<E: Evaluator> Trainer<E> {
             wall_time_s: self.started.elapsed().as_secs_f64(),
             mean: self.mean.clone(),
             es_adam: self.es_adam.clone(),
-            elites: self.elites.clone(),
+            elites: self.elites.iter().map(|e| e.values.to_vec()).collect(),
             n_rl: self.n_rl,
             rl_flag: self.rl_flag,
             lambda: self.lambda,
@@ -224,7 +226,12 @@ impl<E: Evaluator> Trainer<E> {
         self.started = Instant::now() - std::time::Duration::from_secs_f64(s.wall_time_s.max(0.0));
         self.mean = s.mean;
         self.es_adam = s.es_adam;
-        self.elites = s.elites;
+        // Elites resumed go out as blobs of their own (their recipes are not checkpointed).
+        self.elites = s.elites.into_iter().map(|e| Base::from(Arc::<[f32]>::from(e))).collect();
+        anyhow::ensure!(
+            self.elites.iter().all(|e| e.len() == self.layout.individual_len()),
+            "checkpoint's elites do not fit this network"
+        );
         self.n_rl = s.n_rl;
         self.rl_flag = s.rl_flag;
         self.lambda = s.lambda;
@@ -325,26 +332,22 @@ impl<E: Evaluator> Trainer<E> {
     ///
     /// Each mirrored group (see [`Composition::slots`]) has one base vector, one noise seed and
     /// (with `shared_episode_seed`) one episode seed, so that a pair's `(u+ - u-) eps` is a
-    /// finite difference around its base. Crossover group `j` is `crossover(elite_j, ES mean)`.
+    /// finite difference around its base. Crossover group `j` is `crossover(elite_j, ES mean)`
+    /// with the mask of one seed from the crossover stream; its task names it by that recipe.
     fn compose(&mut self) -> anyhow::Result<Composed> {
         let streams_before = [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()];
         let cfg = &self.cfg;
         let comp = Composition::new(cfg.n_all, self.n_rl, cfg.crossover_fraction)?;
         let lambda = self.lambda as f32;
         let record = self.sac.is_some() && cfg.replay_source == ReplaySource::All;
-        let n = self.layout.individual_len();
         // The groups of each kind: base (the RL ones are filled in later), noise seed, episode seed.
-        let mean: Arc<[f32]> = Arc::from(self.mean.as_slice());
-        let mut groups: Vec<Vec<(Arc<[f32]>, u64, u64)>> = Vec::with_capacity(3);
+        let mean = Base::from(Arc::<[f32]>::from(self.mean.as_slice()));
+        let mut groups: Vec<Vec<(Base, u64, u64)>> = Vec::with_capacity(3);
         for kind in Kind::ALL {
             let mut of_kind = Vec::with_capacity(comp.groups(kind));
             for j in 0..comp.groups(kind) {
                 let base = match (kind, self.elites.get(j)) {
-                    (Kind::Crossover, Some(elite)) => {
-                        let mut child = vec![0f32; n];
-                        crossover(&self.layout, elite, &self.mean, &mut self.cx_rng, &mut child);
-                        Arc::from(child)
-                    }
+                    (Kind::Crossover, Some(elite)) => Base::crossover(elite, &mean, self.cx_rng.next_u64(), &self.layout),
                     // Generation 0 has no elites yet: its crossover individuals start from the mean.
                     _ => mean.clone(),
                 };
@@ -385,7 +388,7 @@ impl<E: Evaluator> Trainer<E> {
         // (its log-std head too, which a deterministic rollout ignores) is the blob this phase's
         // exploration episodes run, so workers fetch it once per generation, not twice.
         if let Some(sac) = &self.sac {
-            let actor: Arc<[f32]> = Arc::from(sac.actor_blob());
+            let actor = Base::from(Arc::<[f32]>::from(sac.actor_blob()));
             tasks[..comp.rl].iter_mut().for_each(|t| t.blob = actor.clone());
         }
         let rl = self.evaluator.submit(tasks[..comp.rl].to_vec())?;
@@ -455,8 +458,13 @@ impl<E: Evaluator> Trainer<E> {
             let g = gradient(&members, self.lambda, &noise);
             self.es_adam.ascend(&mut self.mean, &g);
         }
-        // The elites: the top individuals, one per crossover child of the next generation.
-        self.elites = order.iter().take(comp.groups(Kind::Crossover)).map(|&i| exact(i)).collect();
+        // The elites: the top individuals, one per crossover child of the next generation, each
+        // described as its base mutated, unless its child's recipe would grow too long.
+        self.elites = order
+            .iter()
+            .take(comp.groups(Kind::Crossover))
+            .map(|&i| tasks[i].blob.mutated(tasks[i].noise_seed, tasks[i].sign * tasks[i].lambda, exact(i), MAX_RECIPE_STEPS - 2))
+            .collect();
         self.update_lambda(&u);
         let row_n_rl = self.n_rl;
         self.n_rl = n_rl_next;
@@ -481,8 +489,9 @@ impl<E: Evaluator> Trainer<E> {
         let batch = self.explore()?;
         let stats = self.train(batch, 1)?;
         let blob: Arc<[f32]> = Arc::from(&self.sac.as_ref().unwrap().actor_blob()[..self.layout.individual_len()]);
+        let base = Base::from(blob.clone());
         let tasks: Vec<EvalTask> = (0..self.cfg.eval_episodes)
-            .map(|_| EvalTask::unmutated(blob.clone(), Mode::Deterministic, self.env_rng.next_u64(), false))
+            .map(|_| EvalTask::unmutated(base.clone(), Mode::Deterministic, self.env_rng.next_u64(), false))
             .collect();
         let out = self.evaluator.evaluate(tasks)?;
         let steps: u64 = out.iter().map(|r| r.steps as u64).sum();
@@ -503,7 +512,7 @@ impl<E: Evaluator> Trainer<E> {
     fn explore(&mut self) -> anyhow::Result<Batch> {
         let replay_len = self.replay.as_ref().unwrap().len();
         let mode = if replay_len < self.cfg.start_steps { Mode::Random } else { Mode::Stochastic };
-        let blob: Arc<[f32]> = Arc::from(self.sac.as_ref().unwrap().actor_blob());
+        let blob = Base::from(Arc::<[f32]>::from(self.sac.as_ref().unwrap().actor_blob()));
         let tasks: Vec<EvalTask> = (0..self.cfg.sac_explore_episodes)
             .map(|_| EvalTask::unmutated(blob.clone(), mode, self.explore_rng.next_u64(), true))
             .collect();

@@ -62,7 +62,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
 pub fn returns(policy: &PolicyFile, episodes: u64, seed: u64, assets: &Path) -> anyhow::Result<(Returns, Vec<aerl_worker::Rollout>)> {
     let mut ev = InProcess::new(policy.task, policy.layout, assets, 0)?;
     let blob: Arc<[f32]> = policy.individual.clone().into();
-    let tasks: Vec<EvalTask> = (0..episodes).map(|k| EvalTask::unmutated(blob.clone(), aerl_worker::Mode::Deterministic, seed + k, false)).collect();
+    let tasks: Vec<EvalTask> = (0..episodes).map(|k| EvalTask::unmutated(blob.clone().into(), aerl_worker::Mode::Deterministic, seed + k, false)).collect();
     let out = ev.evaluate(tasks)?;
     let r = Returns::new(out.iter().map(|o| o.fitness).collect(), out.iter().map(|o| o.steps as u64).sum());
     Ok((r, out))

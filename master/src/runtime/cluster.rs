@@ -1,7 +1,8 @@
 //! The Zenoh evaluator: rollouts on worker processes, wherever they are.
 //!
-//! The learner's session learns the worker set from liveliness tokens, serves the blobs of the
-//! batches in flight (content-addressed, fetched once per worker), and one dispatcher thread
+//! The learner's session learns the worker set from liveliness tokens, serves the blobs that the
+//! batches in flight read (content-addressed, fetched once per worker; crossover children go
+//! out as recipes over them, see [`aerl_proto::recipe`]), and one dispatcher thread
 //! hands tasks to free worker slots, re-issues a task whose worker vanished, timed out or
 //! refused it, and counts each result once. Every received message is checked
 //! ([`aerl_proto::messages`]); whatever fails a check is rejected with a log line and a counter,
@@ -56,8 +57,57 @@ struct Shared {
     counters: Mutex<WireCounters>,
     /// Rollout slots of the usable workers.
     slots: Mutex<usize>,
-    /// Encoded blobs of the tasks in flight, with the number of unfinished tasks naming each.
-    blobs: Mutex<HashMap<BlobId, (Arc<Vec<u8>>, usize)>>,
+    blobs: Mutex<BlobStore>,
+}
+
+/// Encoded blobs of the tasks in flight, with the number of unfinished tasks reading each; the
+/// last [`BlobStore::RETIRED`] blobs no task reads any more stay served too, because the next
+/// generation's recipes read them again (its elites were built on them) and a worker that has
+/// not cached them must still find them.
+#[derive(Default)]
+struct BlobStore {
+    held: HashMap<BlobId, (Arc<Vec<u8>>, usize)>,
+    /// Blobs with no task reading them, oldest first.
+    retired: VecDeque<BlobId>,
+}
+
+impl BlobStore {
+    /// Blobs of finished tasks kept served: the means and actors of the five generations a
+    /// recipe may reach back (see `aerl_proto::recipe::MAX_RECIPE_STEPS`).
+    const RETIRED: usize = 10;
+
+    fn get(&self, id: &BlobId) -> Option<Arc<Vec<u8>>> {
+        self.held.get(id).map(|(b, _)| b.clone())
+    }
+
+    /// One more task reads blob `id`; `encode` makes its message if it is not held.
+    fn hold(&mut self, id: BlobId, encode: impl FnOnce() -> anyhow::Result<Vec<u8>>) -> anyhow::Result<()> {
+        match self.held.get_mut(&id) {
+            Some((_, refs)) => {
+                if *refs == 0 {
+                    self.retired.retain(|r| *r != id);
+                }
+                *refs += 1;
+            }
+            None => {
+                self.held.insert(id, (Arc::new(encode()?), 1));
+            }
+        }
+        Ok(())
+    }
+
+    /// One task reading blob `id` is done.
+    fn release(&mut self, id: BlobId) {
+        let Some((_, refs)) = self.held.get_mut(&id) else { return };
+        *refs -= 1;
+        if *refs == 0 {
+            self.retired.push_back(id);
+            while self.retired.len() > Self::RETIRED {
+                let old = self.retired.pop_front().unwrap();
+                self.held.remove(&old);
+            }
+        }
+    }
 }
 
 /// The Zenoh evaluator.
@@ -124,7 +174,7 @@ impl Cluster {
                 .declare_queryable(keys::blobs(&run))
                 .callback(move |q| {
                     let id = q.key_expr().as_str().rsplit('/').next().and_then(|s| s.parse::<BlobId>().ok());
-                    let found = id.and_then(|id| shared.blobs.lock().unwrap().get(&id).map(|(b, _)| b.clone()));
+                    let found = id.and_then(|id| shared.blobs.lock().unwrap().get(&id));
                     match found {
                         Some(bytes) => {
                             shared.counters.lock().unwrap().bytes_out += bytes.len() as u64;
@@ -187,43 +237,41 @@ impl Cluster {
     /// Registers the blob of `values` for one more task; returns its address.
     fn hold_blob(&self, values: &[f32]) -> anyhow::Result<BlobId> {
         let id = BlobId::of(values);
-        let mut blobs = self.shared.blobs.lock().unwrap();
-        match blobs.get_mut(&id) {
-            Some((_, refs)) => *refs += 1,
-            None => {
-                let bytes = messages::encode(&self.run, &Blob { id, values: values.to_vec() }).context("cannot encode a blob")?;
-                anyhow::ensure!(bytes.len() <= messages::MAX_BLOB_BYTES, "a blob of {} bytes exceeds the protocol's limit", bytes.len());
-                blobs.insert(id, (Arc::new(bytes), 1));
-            }
-        }
+        self.shared.blobs.lock().unwrap().hold(id, || {
+            let bytes = messages::encode(&self.run, &Blob { id, values: values.to_vec() }).context("cannot encode a blob")?;
+            anyhow::ensure!(bytes.len() <= messages::MAX_BLOB_BYTES, "a blob of {} bytes exceeds the protocol's limit", bytes.len());
+            Ok(bytes)
+        })?;
         Ok(id)
     }
 }
 
 impl Evaluator for Cluster {
     fn submit(&mut self, tasks: Vec<EvalTask>) -> anyhow::Result<Batch> {
-        // Hash each distinct base once: tasks share their blob's allocation.
+        // Hash each distinct blob once: tasks and recipes share their blobs' allocations.
         let mut ids: Vec<(*const f32, BlobId)> = Vec::new();
         let mut specs = Vec::with_capacity(tasks.len());
         for t in &tasks {
-            let ptr = t.blob.as_ptr();
-            let id = match ids.iter().find(|(p, _)| *p == ptr) {
-                Some(&(_, id)) => {
-                    self.shared.blobs.lock().unwrap().get_mut(&id).expect("held above").1 += 1;
-                    id
+            let base = t.blob.recipe.try_map(|values| {
+                let ptr = values.as_ptr();
+                match ids.iter().find(|(p, _)| *p == ptr) {
+                    Some(&(_, id)) => {
+                        self.shared.blobs.lock().unwrap().hold(id, || anyhow::bail!("blob {id} was held for this batch and is gone"))?;
+                        Ok(id)
+                    }
+                    None => {
+                        let id = self.hold_blob(values)?;
+                        ids.push((ptr, id));
+                        Ok::<_, anyhow::Error>(id)
+                    }
                 }
-                None => {
-                    let id = self.hold_blob(&t.blob)?;
-                    ids.push((ptr, id));
-                    id
-                }
-            };
+            })?;
             specs.push(TaskSpec {
                 id: self.next_task,
                 env: self.task.id().to_string(),
                 task_set: task_set_id(),
                 layout: self.layout,
-                blob: id,
+                base,
                 noise_seed: t.noise_seed,
                 sign: t.sign,
                 lambda: t.lambda,
@@ -466,7 +514,7 @@ impl Dispatcher {
         let ids: Vec<u64> = self.tasks.iter().filter(|(_, p)| p.batch == batch).map(|(&id, _)| id).collect();
         for id in ids {
             let p = self.tasks.remove(&id).unwrap();
-            self.release_blob(p.spec.blob);
+            self.release_blobs(&p.spec);
             for w in self.workers.values_mut() {
                 w.running.remove(&id);
             }
@@ -542,7 +590,7 @@ impl Dispatcher {
                 if let Some(w) = self.workers.get_mut(&worker) {
                     w.running.remove(&id);
                 }
-                self.release_blob(p.spec.blob);
+                self.release_blobs(&p.spec);
                 let Some(b) = self.batches.get_mut(&p.batch) else { return };
                 b.results[p.index] = Some(Rollout { fitness, steps, terminated, transitions });
                 b.left -= 1;
@@ -569,7 +617,7 @@ impl Dispatcher {
         let ids: Vec<u64> = self.tasks.iter().filter(|(_, p)| p.batch == batch).map(|(&id, _)| id).collect();
         for id in ids {
             let p = self.tasks.remove(&id).unwrap();
-            self.release_blob(p.spec.blob);
+            self.release_blobs(&p.spec);
         }
         for w in self.workers.values_mut() {
             w.running.remove(&task);
@@ -579,14 +627,10 @@ impl Dispatcher {
         }
     }
 
-    fn release_blob(&self, id: BlobId) {
+    /// The task `spec` no longer reads its blobs.
+    fn release_blobs(&self, spec: &TaskSpec) {
         let mut blobs = self.shared.blobs.lock().unwrap();
-        if let Some((_, refs)) = blobs.get_mut(&id) {
-            *refs -= 1;
-            if *refs == 0 {
-                blobs.remove(&id);
-            }
-        }
+        spec.base.blobs().for_each(|&id| blobs.release(id));
     }
 
     /// Tasks past their deadline go to another worker (the late answer, if any, still counts

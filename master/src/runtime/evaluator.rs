@@ -9,12 +9,66 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use aerl_proto::layout::PolicyLayout;
+use aerl_proto::noise::NoiseRng;
+use aerl_proto::recipe::Recipe;
 use aerl_worker::{Env, Roller, Rollout, RolloutRequest, Task};
 use serde::Serialize;
 
-/// One rollout to run: the base blob (shared between the tasks that use it), the mutation
+/// One rollout to run: the base (shared between the tasks that use it), the mutation
 /// `(noise seed, sign, lambda)`, the mode and the episode seed.
-pub type EvalTask = RolloutRequest<Arc<[f32]>>;
+pub type EvalTask = RolloutRequest<Base>;
+
+/// A task's base parameters: their values (what rollers on this process run, and where the
+/// learner's exact parameters of the individual start), and the recipe over published blobs
+/// that a remote worker builds the same bits from.
+#[derive(Clone, Debug)]
+pub struct Base {
+    pub values: Arc<[f32]>,
+    pub recipe: Arc<Recipe<Arc<[f32]>>>,
+}
+
+impl Base {
+    /// The crossover child of `elite` and `mean` with the mask of `mask_seed`, made from their
+    /// values (what [`Recipe::build`] of its recipe makes too, bit for bit).
+    pub fn crossover(elite: &Base, mean: &Base, mask_seed: u64, layout: &PolicyLayout) -> Self {
+        let n = layout.individual_len();
+        let mut child = vec![0f32; n];
+        aerl_proto::recipe::crossover(layout, &elite[..n], &mean[..n], &mut NoiseRng::new(mask_seed), &mut child);
+        let recipe = Recipe::crossover((*elite.recipe).clone(), (*mean.recipe).clone(), mask_seed);
+        Base { values: child.into(), recipe: Arc::new(recipe) }
+    }
+
+    /// Values `base + scale * eps(noise_seed)` already computed: the recipe says so, unless it
+    /// would be longer than `max_steps` (then the values go out as a blob of their own).
+    pub fn mutated(&self, noise_seed: u64, scale: f32, values: Vec<f32>, max_steps: usize) -> Self {
+        let values: Arc<[f32]> = values.into();
+        let recipe = (*self.recipe).clone().mutated(noise_seed, scale);
+        if recipe.steps.len() > max_steps {
+            return Base::from(values);
+        }
+        Base { values, recipe: Arc::new(recipe) }
+    }
+}
+
+impl From<Arc<[f32]>> for Base {
+    /// A blob as it is.
+    fn from(values: Arc<[f32]>) -> Self {
+        Base { recipe: Arc::new(Recipe::blob(values.clone())), values }
+    }
+}
+
+impl std::ops::Deref for Base {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        &self.values
+    }
+}
+
+impl AsRef<[f32]> for Base {
+    fn as_ref(&self) -> &[f32] {
+        &self.values
+    }
+}
 
 /// A submitted batch, redeemed by [`Evaluator::collect`].
 #[derive(Debug, PartialEq, Eq, Hash)]
@@ -115,5 +169,37 @@ impl Evaluator for InProcess {
 
     fn slots(&self) -> usize {
         self.rollers.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aerl_proto::recipe::MAX_RECIPE_STEPS;
+
+    /// Crossover children of crossover children: the recipe grows by three steps a generation
+    /// until the elite would make its child's recipe too long; then the elite goes out as a blob,
+    /// and every recipe on the way builds the values it stands for.
+    #[test]
+    fn an_elite_whose_recipe_would_grow_too_long_goes_out_as_a_blob() {
+        let layout = PolicyLayout { obs_dim: 3, act_dim: 2, hidden: [8, 8] };
+        let n = layout.individual_len();
+        let mut mean = vec![0f32; n];
+        aerl_proto::noise::fill_standard_normal(1, &mut mean);
+        let mean = Base::from(Arc::<[f32]>::from(mean));
+        let mut elite = mean.clone();
+        let mut lengths = Vec::new();
+        for g in 0..8u64 {
+            let child = Base::crossover(&elite, &mean, 100 + g, &layout);
+            assert!(child.recipe.steps.len() <= MAX_RECIPE_STEPS);
+            assert_eq!(child.recipe.build(&layout).unwrap()[..], child.values[..], "generation {g}: the child's recipe");
+            let mut exact = vec![0f32; n];
+            aerl_proto::noise::perturb(&child, 200 + g, 0.05, &mut exact);
+            elite = child.mutated(200 + g, 0.05, exact, MAX_RECIPE_STEPS - 2);
+            assert_eq!(elite.recipe.build(&layout).unwrap()[..], elite.values[..], "generation {g}: the elite's recipe");
+            lengths.push(elite.recipe.steps.len());
+        }
+        // 1 + 2 + 1 steps, then 3 more a generation, back to a blob beyond 14.
+        assert_eq!(lengths, vec![4, 7, 10, 13, 1, 4, 7, 10]);
     }
 }
