@@ -42,7 +42,7 @@ pub struct Options {
 }
 
 /// Blobs and built bases kept per worker: a generation adds its mean, its actor and its
-/// crossover children, and recipes read blobs of up to three generations back.
+/// crossover children, and recipes read blobs of up to five generations back.
 const CACHE_BLOBS: usize = 32;
 /// How long a blob fetch may take before the task is refused (and re-issued by the learner).
 const FETCH_TIMEOUT: Duration = Duration::from_secs(30);
