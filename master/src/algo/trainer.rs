@@ -14,7 +14,6 @@
 //! `es` preset skips SAC.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 use aerl_proto::layout::PolicyLayout;
@@ -227,7 +226,7 @@ impl<E: Evaluator> Trainer<E> {
         self.mean = s.mean;
         self.es_adam = s.es_adam;
         // Elites resumed go out as blobs of their own (their recipes are not checkpointed).
-        self.elites = s.elites.into_iter().map(|e| Base::from(Arc::<[f32]>::from(e))).collect();
+        self.elites = s.elites.into_iter().map(Base::from).collect();
         anyhow::ensure!(
             self.elites.iter().all(|e| e.len() == self.layout.individual_len()),
             "checkpoint's elites do not fit this network"
@@ -341,7 +340,7 @@ impl<E: Evaluator> Trainer<E> {
         let lambda = self.lambda as f32;
         let record = self.sac.is_some() && cfg.replay_source == ReplaySource::All;
         // The groups of each kind: base (the RL ones are filled in later), noise seed, episode seed.
-        let mean = Base::from(Arc::<[f32]>::from(self.mean.as_slice()));
+        let mean = Base::from(self.mean.as_slice());
         let mut groups: Vec<Vec<(Base, u64, u64)>> = Vec::with_capacity(3);
         for kind in Kind::ALL {
             let mut of_kind = Vec::with_capacity(comp.groups(kind));
@@ -388,7 +387,7 @@ impl<E: Evaluator> Trainer<E> {
         // (its log-std head too, which a deterministic rollout ignores) is the blob this phase's
         // exploration episodes run, so workers fetch it once per generation, not twice.
         if let Some(sac) = &self.sac {
-            let actor = Base::from(Arc::<[f32]>::from(sac.actor_blob()));
+            let actor = Base::from(sac.actor_blob());
             tasks[..comp.rl].iter_mut().for_each(|t| t.blob = actor.clone());
         }
         let rl = self.evaluator.submit(tasks[..comp.rl].to_vec())?;
@@ -488,8 +487,7 @@ impl<E: Evaluator> Trainer<E> {
     fn sac_generation(&mut self) -> anyhow::Result<Row> {
         let batch = self.explore()?;
         let stats = self.train(batch, 1)?;
-        let blob: Arc<[f32]> = Arc::from(&self.sac.as_ref().unwrap().actor_blob()[..self.layout.individual_len()]);
-        let base = Base::from(blob.clone());
+        let base = Base::from(&self.sac.as_ref().unwrap().actor_blob()[..self.layout.individual_len()]);
         let tasks: Vec<EvalTask> = (0..self.cfg.eval_episodes)
             .map(|_| EvalTask::unmutated(base.clone(), Mode::Deterministic, self.env_rng.next_u64(), false))
             .collect();
@@ -498,10 +496,10 @@ impl<E: Evaluator> Trainer<E> {
         self.env_steps += steps;
         self.eval_steps += steps;
         let fitness: Vec<f64> = out.iter().map(|r| r.fitness).collect();
-        self.last_best = blob.to_vec();
+        self.last_best = base.to_vec();
         let mean = fitness.iter().sum::<f64>() / fitness.len().max(1) as f64;
         if !fitness.is_empty() && self.best.as_ref().is_none_or(|(f, _)| mean > *f) {
-            self.best = Some((mean, blob.to_vec()));
+            self.best = Some((mean, base.to_vec()));
         }
         let rank = ranks(&fitness);
         Ok(Row { learner_s: stats.seconds, ..self.row(fitness, rank, 0, true, stats) })
@@ -512,7 +510,7 @@ impl<E: Evaluator> Trainer<E> {
     fn explore(&mut self) -> anyhow::Result<Batch> {
         let replay_len = self.replay.as_ref().unwrap().len();
         let mode = if replay_len < self.cfg.start_steps { Mode::Random } else { Mode::Stochastic };
-        let blob = Base::from(Arc::<[f32]>::from(self.sac.as_ref().unwrap().actor_blob()));
+        let blob = Base::from(self.sac.as_ref().unwrap().actor_blob());
         let tasks: Vec<EvalTask> = (0..self.cfg.sac_explore_episodes)
             .map(|_| EvalTask::unmutated(blob.clone(), mode, self.explore_rng.next_u64(), true))
             .collect();

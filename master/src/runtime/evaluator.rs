@@ -57,6 +57,20 @@ impl From<Arc<[f32]>> for Base {
     }
 }
 
+impl From<Vec<f32>> for Base {
+    /// A blob of these values.
+    fn from(values: Vec<f32>) -> Self {
+        Base::from(Arc::<[f32]>::from(values))
+    }
+}
+
+impl From<&[f32]> for Base {
+    /// A blob of a copy of these values.
+    fn from(values: &[f32]) -> Self {
+        Base::from(Arc::<[f32]>::from(values))
+    }
+}
+
 impl std::ops::Deref for Base {
     type Target = [f32];
     fn deref(&self) -> &[f32] {
@@ -186,7 +200,7 @@ mod tests {
         let n = layout.individual_len();
         let mut mean = vec![0f32; n];
         aerl_proto::noise::fill_standard_normal(1, &mut mean);
-        let mean = Base::from(Arc::<[f32]>::from(mean));
+        let mean = Base::from(mean);
         let mut elite = mean.clone();
         let mut lengths = Vec::new();
         for g in 0..8u64 {
