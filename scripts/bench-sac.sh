@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # SAC update benchmark (master/examples/bench_sac.rs): AERL's SAC vs Stable-Baselines3's, same shapes.
-# Usage: scripts/bench-sac.sh [--env HalfCheetah-v5] [--updates 1000] [--threads 2] [--device cpu|cuda]
+# Usage: scripts/bench-sac.sh [--env HalfCheetah-v5] [--updates 1000] [--threads 2] [--hidden 256] [--device cpu|cuda]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/setup.sh

@@ -1,11 +1,13 @@
 //! SAC update benchmark: updates/s of AERL's SAC (tch) against Stable-Baselines3's SAC
-//! (`master/benches/sb3_sac.py`) on the same task shapes, networks (256, 256), batch 256 and
-//! threads, from a replay buffer of random transitions, in one run; prints the ratio.
+//! (`master/benches/sb3_sac.py`) on the same task shapes, networks (256, 256 unless `--hidden`), batch 256 and
+//! threads (ours: `--threads` lanes of single-threaded torch, at most two; SB3: torch's threads), from a replay buffer of random transitions, in one run; prints the ratio.
 //! Beside it, the floor: the update's matrix products alone (the same shapes, as many, on the
 //! same threads, back to back into preallocated outputs), the update's time as a multiple of
 //! that floor, and GFLOP/s against this machine's measured matrix throughput (a 1024-cube sgemm).
+//! Each side runs in ten timed blocks and reports its median and best block, so that a machine
+//! whose speed drifts within minutes still gives a ratio taken like for like.
 //!
-//! Run: `scripts/bench-sac.sh [--env HalfCheetah-v5] [--updates 1000] [--threads 2] [--device cpu|cuda]`.
+//! Run: `scripts/bench-sac.sh [--env HalfCheetah-v5] [--updates 1000] [--threads 2] [--hidden 256] [--device cpu|cuda]`.
 
 use std::process::Command;
 use std::time::Instant;
@@ -28,10 +30,12 @@ fn main() -> anyhow::Result<()> {
     let threads: i32 = arg("--threads", "2").parse()?;
     let device_name = arg("--device", "cpu");
     let device = if device_name == "cuda" { Device::Cuda(0) } else { Device::Cpu };
-    tch::set_num_threads(threads);
-    let layout = PolicyLayout::paper(task.obs_dim(), task.act_dim());
+    let hidden: usize = arg("--hidden", "256").parse()?;
+    let layout = PolicyLayout { hidden: [hidden; 2], ..PolicyLayout::paper(task.obs_dim(), task.act_dim()) };
     let params = SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction: Direction::None, kappa: 0.0 };
     let mut sac = Sac::new(layout, params, device, 0)?;
+    // The learner runs torch single-threaded and its own halves on up to two threads.
+    sac.set_lanes((threads as usize).clamp(1, 2));
     let (o, a, n) = (layout.obs_dim, layout.act_dim, 10_000);
     let mut rng = NoiseRng::new(1);
     let mut normal = |k: usize| (0..k).map(|_| rng.standard_normal() as f32).collect::<Vec<f32>>();
@@ -50,42 +54,70 @@ fn main() -> anyhow::Result<()> {
         let b = replay.sample(256, device);
         sac.update(&b, None);
     }
-    let t0 = Instant::now();
-    for _ in 0..updates {
-        let b = replay.sample(256, device);
-        sac.update(&b, None);
-    }
-    let ours = updates as f64 / t0.elapsed().as_secs_f64();
-    println!("{} on {device_name}, {threads} threads, batch 256, (256, 256) networks, {updates} updates", task.id());
-    println!("AERL SAC  {ours:>8.1} updates/s  ({:.2} ms/update)", 1e3 / ours);
+    // Blocks of updates, then of the products alone, then of the peer: this machine's speed can
+    // drift within minutes, so each side reports its median block and its best block, and the
+    // ratios are taken block against block (best against best, median against median).
+    let block = (updates / BLOCKS).max(1);
+    let ours = Rates::of((0..BLOCKS).map(|_| {
+        let t0 = Instant::now();
+        for _ in 0..block {
+            let b = replay.sample(256, device);
+            sac.update(&b, None);
+        }
+        block as f64 / t0.elapsed().as_secs_f64()
+    }));
+    println!("{} on {device_name}, {threads} threads, batch 256, ({hidden}, {hidden}) networks, {BLOCKS} blocks of {block} updates", task.id());
+    println!("AERL SAC  {ours}");
+    // The floor and the machine's throughput: torch's own threads, as many as the update had.
+    tch::set_num_threads(threads);
     let products = update_products(&layout, 256);
     let flop: f64 = products.iter().map(|&(b, m, k, n)| 2.0 * (b * m * k * n) as f64).sum();
-    let floor_s = time_products(&products, updates, device);
+    let floor = Rates::of((0..BLOCKS).map(|_| 1.0 / time_products(&products, block, device)));
     let peak = machine_gflops(device);
+    println!("floor     {floor}: its {} matrix products alone ({:.3} GFLOP)", products.len(), flop / 1e9);
+    println!("          the update takes {:.2}x the floor (median blocks), {:.2}x (best blocks)", floor.median / ours.median, floor.best / ours.best);
     println!(
-        "floor     {:>8.2} ms/update: its {} matrix products alone ({:.3} GFLOP); the update takes {:.2}x the floor",
-        floor_s * 1e3,
-        products.len(),
-        flop / 1e9,
-        1.0 / (ours * floor_s)
-    );
-    println!(
-        "GFLOP/s   update {:.1}, products alone {:.1}, this machine's sgemm (1024^3) {:.1}: the update at {:.0}% of it",
-        flop * ours / 1e9,
-        flop / floor_s / 1e9,
+        "GFLOP/s   update {:.1}, products alone {:.1} (best blocks), this machine's sgemm (1024^3) {:.1}: the update at {:.0}% of it",
+        flop * ours.best / 1e9,
+        flop * floor.best / 1e9,
         peak,
-        100.0 * flop * ours / 1e9 / peak
+        100.0 * flop * ours.best / 1e9 / peak
     );
     let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-sac.sh");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/sb3_sac.py");
     let out = Command::new(python)
-        .args([peer, task.id(), &updates.to_string(), &threads.to_string(), &device_name])
+        .args([peer, task.id(), &updates.to_string(), &threads.to_string(), &device_name, &BLOCKS.to_string(), &hidden.to_string()])
         .output()?;
     anyhow::ensure!(out.status.success(), "sb3_sac.py failed: {}", String::from_utf8_lossy(&out.stderr));
-    let sb3: f64 = String::from_utf8_lossy(&out.stdout).trim().parse()?;
-    println!("SB3 SAC   {sb3:>8.1} updates/s  ({:.2} ms/update)", 1e3 / sb3);
-    println!("ratio     {:>8.2}x", ours / sb3);
+    let sb3 = String::from_utf8_lossy(&out.stdout);
+    let sb3 = Rates::of(sb3.split_whitespace().map(|r| r.parse::<f64>()).collect::<Result<Vec<_>, _>>()?);
+    println!("SB3 SAC   {sb3}");
+    println!("ratio     {:>8.2}x (median blocks), {:.2}x (best blocks)", ours.median / sb3.median, ours.best / sb3.best);
     Ok(())
+}
+
+/// Timed blocks per side.
+const BLOCKS: usize = 10;
+
+/// Per-block rates (updates/s): their median and their best.
+struct Rates {
+    median: f64,
+    best: f64,
+}
+
+impl Rates {
+    fn of(rates: impl IntoIterator<Item = f64>) -> Self {
+        let mut r: Vec<f64> = rates.into_iter().collect();
+        assert!(!r.is_empty(), "no timed blocks");
+        r.sort_by(f64::total_cmp);
+        Rates { median: r[r.len() / 2], best: r[r.len() - 1] }
+    }
+}
+
+impl std::fmt::Display for Rates {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "{:>8.1} updates/s median block, {:.1} best ({:.2} / {:.2} ms/update)", self.median, self.best, 1e3 / self.median, 1e3 / self.best)
+    }
 }
 
 /// The matrix products of one SAC update as `(batch, m, k, n)`: `batch` products of `[m, k] x

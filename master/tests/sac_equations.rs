@@ -1,5 +1,6 @@
-//! SAC-side equations: the policy direction's gradient (Eq. 11 for L1, Eq. 12 for L2) is what
-//! tch's autograd gives, and the tch actor and the worker's Rust forward agree on actions.
+//! SAC-side equations: the policy direction and its gradient are Eq. 7/8 and Eq. 11/12 (the
+//! whole update's gradients are checked against autograd in `sac`'s unit tests), and the tch
+//! actor and the worker's Rust forward agree on actions.
 
 use aerl_master::algo::sac::{Direction, Sac, SacParams};
 use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN, PolicyLayout};
@@ -18,14 +19,14 @@ fn best_near(actor: &[f32], n: usize, seed: u64) -> Vec<f32> {
 }
 
 #[test]
-fn eq11_and_eq12_are_the_autograd_gradients_of_the_direction_term() {
+fn the_direction_term_and_its_gradient_are_eq7_to_eq12() {
     let layout = PolicyLayout::paper(11, 3);
     let n = layout.individual_len();
     for (direction, kappa) in [(Direction::L1, 0.01), (Direction::L2, 0.01), (Direction::L2, 0.5)] {
-        let mut s = sac(layout, direction, kappa);
+        let s = sac(layout, direction, kappa);
         let actor = s.actor_blob();
         let best = best_near(&actor, n, 3);
-        let autograd = s.direction_gradient(&s.constant(&best));
+        let gradient = s.direction_gradient(&s.constant(&best));
         let diff: Vec<f64> = (0..n).map(|i| actor[i] as f64 - best[i] as f64).collect();
         let norm = diff.iter().map(|d| d * d).sum::<f64>().sqrt();
         for i in 0..layout.actor_len() {
@@ -36,14 +37,14 @@ fn eq11_and_eq12_are_the_autograd_gradients_of_the_direction_term() {
             } else {
                 kappa * diff[i] / norm // Eq. 12
             };
-            assert!((autograd[i] as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3), "{direction:?} [{i}]: autograd {} vs Eq. {}", autograd[i], want);
+            assert!((gradient[i] as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3), "{direction:?} [{i}]: {} vs Eq. 11/12's {}", gradient[i], want);
         }
         // D itself: Eq. 7 / Eq. 8.
-        let d = s.direction_term(&s.constant(&best)).double_value(&[]);
+        let d = s.direction_term(&s.constant(&best));
         let want = if direction == Direction::L1 { kappa * diff.iter().map(|d| d.abs()).sum::<f64>() } else { kappa * norm };
         assert!((d - want).abs() < 1e-4 * want, "{direction:?}: D = {d} vs {want}");
     }
-    let mut off = sac(layout, Direction::None, 0.01);
+    let off = sac(layout, Direction::None, 0.01);
     let best = best_near(&off.actor_blob(), n, 4);
     let constant = off.constant(&best);
     assert!(off.direction_gradient(&constant).iter().all(|&g| g == 0.0));

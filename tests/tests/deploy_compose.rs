@@ -82,8 +82,6 @@ fn reference() -> &'static Vec<Map<String, Value>> {
         let dir = scratch("compose-reference");
         std::fs::write(dir.join("small.toml"), CONFIG).unwrap();
         let cfg = aerl_master::config::Config::from_file(&dir.join("small.toml")).unwrap();
-        // As the learner does, torch on every core.
-        aerl_master::algo::sac::use_every_core();
         let ev = aerl_master::runtime::evaluator::InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
         let run = dir.join("run");
         let mut t = aerl_master::algo::trainer::Trainer::new(cfg, ev, Some(&run)).unwrap();

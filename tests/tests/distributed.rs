@@ -112,10 +112,8 @@ fn learner_and_one_worker_train_aesac_and_improve() {
 #[test]
 fn one_and_three_workers_give_the_same_run_as_in_process() {
     let dir = scratch("reproducible");
-    // aesac with the paper's network and batch on HalfCheetah: there the update's matrix products
-    // are big enough to be split by thread, and the learner's thread count must not follow the
-    // number of workers. The in-process run below uses every core too, as the learner does.
-    aerl_master::algo::sac::use_every_core();
+    // aesac with the paper's network and batch on HalfCheetah: the update's big products, its
+    // two lanes and the workers' rollouts all share the machine's cores.
     for (preset, env, extra) in [("es", "Hopper-v5", ""), ("aesac", "HalfCheetah-v5", "hidden = 256\nbatch_size = 256\n")] {
         let cfg = config(&dir, preset, env, 5, extra);
         let one = run_local(&dir, &cfg, &format!("{preset}-1"), 1);

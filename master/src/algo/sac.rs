@@ -5,14 +5,21 @@
 //! Each network lives in one flat parameter tensor, and layers are views into it:
 //! - the actor's flat tensor *is* proto's layout (`fc1, fc2, mean, log_std`, `nn.Linear` order),
 //!   so an individual is `actor[..individual_len]` with no copying tricks;
-//! - the twin critics are one batched network (`[2, in, out]` weights, `baddbmm`), and the
-//!   Polyak update is one `lerp_` over the flat vector;
-//! - gradients are taken per weight and bias ([`Params`]) and concatenated into one flat gradient
-//!   for one Adam step over the flat vector.
+//! - the twin critics share one flat tensor (`[2, in, out]` weights, `[2, 1, out]` biases), each
+//!   critic a view of its own ([`Critic`]), and the Polyak update is one `lerp_` over it;
+//! - the gradients are written by hand, layer by layer, into a flat gradient tensor per network
+//!   (views per weight and bias, like the parameters), for one Adam step over the flat vector:
+//!   no autograd graph, no gradient concatenation, and only the products the chain rule needs
+//!   (the actor loss takes `dQ/da` through the critics, not their weight gradients);
+//! - on the CPU, torch runs single-threaded and the update splits into halves that run on two
+//!   threads ([`join`]): the two critics, two products of the actor's backward, the two halves
+//!   of each Adam step.
+
+use std::sync::mpsc;
 
 use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN, PolicyLayout};
 use aerl_proto::noise::NoiseRng;
-use tch::{Device, Kind, Reduction, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// Which norm the policy direction uses (Eq. 7 or Eq. 8), or none.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -75,16 +82,17 @@ fn uniform_init(rng: &mut NoiseRng, fan_in: usize, out: &mut [f32]) {
     out.iter_mut().for_each(|v| *v = rng.uniform_in(-bound, bound) as f32);
 }
 
-/// One network's parameters: a flat tensor (no gradient) and, aliasing its storage, one tensor per
-/// weight and bias in flat order, covering it exactly, both as gradient leaves and as constants.
-/// Differentiating through `narrow` views of the flat tensor would instead build a zero-filled
-/// flat-size gradient per view and add them all up (0.5 ms of a 13 ms update on CPU).
+/// One network's parameters and the gradient of its loss: two flat tensors and, aliasing each,
+/// one view per weight and bias in flat order, covering it exactly. The backward passes write
+/// every gradient view on every update, so no gradient is ever stale or zero-filled.
 struct Params {
     flat: Tensor,
-    /// Leaves that require a gradient, for the loss that trains this network.
-    leaves: Vec<Tensor>,
-    /// The same views without gradient, for losses that use this network as a constant.
-    consts: Vec<Tensor>,
+    /// Views of `flat`: the network's weights and biases.
+    views: Vec<Tensor>,
+    /// `d loss / d flat`.
+    grad: Tensor,
+    /// Views of `grad`, one per entry of `views`.
+    grads: Vec<Tensor>,
 }
 
 impl Params {
@@ -93,48 +101,212 @@ impl Params {
         let n: i64 = shapes.iter().map(|s| s.iter().product::<i64>()).sum();
         assert_eq!(n as usize, values.len(), "parameter shapes must cover the flat vector");
         let flat = Tensor::from_slice(values).to_device(device);
-        let mut off = 0;
-        let consts: Vec<Tensor> = shapes
-            .iter()
-            .map(|shape| {
-                let len: i64 = shape.iter().product();
-                let v = flat.narrow(0, off, len).view(shape.as_slice());
-                off += len;
-                v
+        let grad = flat.zeros_like();
+        let (views, grads) = (split(&flat, shapes), split(&grad, shapes));
+        Params { flat, views, grad, grads }
+    }
+}
+
+/// Views of `flat` of `shapes`, back to back.
+fn split(flat: &Tensor, shapes: &[Vec<i64>]) -> Vec<Tensor> {
+    let mut off = 0;
+    shapes
+        .iter()
+        .map(|shape| {
+            let len: i64 = shape.iter().product();
+            let v = flat.narrow(0, off, len).view(shape.as_slice());
+            off += len;
+            v
+        })
+        .collect()
+}
+
+/// The actor's forward on a batch, kept for its backward.
+struct ActorPass {
+    /// The post-ReLU trunk activations `h1 = relu(fc1 s)`, `h2 = relu(fc2 h1)`.
+    h1: Tensor,
+    h2: Tensor,
+    /// The heads: `mean` and the unclamped `log_std`.
+    mean: Tensor,
+    log_std: Tensor,
+}
+
+/// A reparameterised tanh-Gaussian sample and what its gradient needs.
+struct Squashed {
+    /// `a = tanh(u)`, `u = mean + std * eps`.
+    a: Tensor,
+    /// `log pi(a|s)`, `[B]`.
+    logp: Tensor,
+    /// `std * eps = du / d log_std`.
+    noise: Tensor,
+    /// 1 where the raw `log_std` lies inside its clamp (where the clamp passes the gradient).
+    inside: Tensor,
+}
+
+impl Squashed {
+    /// `a = tanh(mean + std * eps)` with `log_std` clamped to `[LOG_STD_MIN, LOG_STD_MAX]`, and
+    /// `log pi(a|s)` by the change of variables `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`.
+    fn new(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Self {
+        let clamped = log_std.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
+        let noise = clamped.exp() * eps;
+        let u = mean + &noise;
+        let gauss = (eps.square() * -0.5 - &clamped - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float);
+        // log|det d tanh(u)/du| = sum log(1 - tanh(u)^2).
+        let log_det = ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0;
+        Squashed { a: u.tanh(), logp: gauss - log_det, noise, inside: clamped.eq_tensor(log_std).to_kind(Kind::Float) }
+    }
+}
+
+/// One critic of the twin pair: its weights `[in, out]` and biases `[1, out]` per layer (views of
+/// critic `j` in the fused `[2, ...]` parameters) and, for the trained pair, the views of their
+/// gradients. Owned handles, so that a thread of its own can run it.
+struct Critic {
+    p: Vec<Tensor>,
+    g: Vec<Tensor>,
+}
+
+/// A critic's forward on a batch, kept for its backward: the post-ReLU hidden activations.
+struct CriticPass {
+    h1: Tensor,
+    h2: Tensor,
+}
+
+impl Critic {
+    /// Critic `j` of the fused views `p` and gradient views `g` (empty for the target).
+    fn new(p: &[Tensor], g: &[Tensor], j: i64) -> Self {
+        Critic { p: p.iter().map(|t| t.get(j)).collect(), g: g.iter().map(|t| t.get(j)).collect() }
+    }
+
+    /// Another handle on the same tensors, for another thread.
+    fn handle(&self) -> Self {
+        Critic { p: handles(&self.p), g: handles(&self.g) }
+    }
+
+    /// `Q(s, a)` `[B]` for inputs `x = [s, a]` `[B, in]`, and the activations for the backward.
+    fn forward(&self, x: &Tensor) -> (Tensor, CriticPass) {
+        let p = &self.p;
+        let mut h1 = p[1].addmm(x, &p[0]);
+        let _ = h1.relu_();
+        let mut h2 = p[3].addmm(&h1, &p[2]);
+        let _ = h2.relu_();
+        (p[5].addmm(&h2, &p[4]).squeeze_dim(-1), CriticPass { h1, h2 })
+    }
+
+    /// `dL/dz1, dL/dz2` of the hidden layers (pre-activation) from `dq = dL/dQ` `[B]`.
+    fn hidden_grads(&self, pass: &CriticPass, dq: &Tensor) -> (Tensor, Tensor) {
+        // dL/dh2 = dq w3^T, an outer product ([B, 1] x [1, h2]).
+        let dz2 = relu_backward(&(dq.unsqueeze(-1) * self.p[4].tr()), &pass.h2);
+        let dz1 = relu_backward(&dz2.mm(&self.p[2].tr()), &pass.h1);
+        (dz1, dz2)
+    }
+
+    /// This critic's half of the critic loss, `sum_b (Q(x_b) - y_b)^2 / 2B`, and its gradient in
+    /// the critic's parameters, written into the gradient views: `dL/dQ = (Q - y) / B`, then per
+    /// layer `dW = input^T dz` and `db` the batch sum of `dz`.
+    fn fit(&self, x: &Tensor, y: &Tensor) -> f64 {
+        let (q, pass) = self.forward(x);
+        let rows = q.size()[0] as f64;
+        let err: Tensor = q - y;
+        let loss = err.square().sum(Kind::Float).double_value(&[]) / (2.0 * rows);
+        let dq = err / rows;
+        let (dz1, dz2) = self.hidden_grads(&pass, &dq);
+        let dq = dq.unsqueeze(-1);
+        for (k, (input, dz)) in [(x, &dz1), (&pass.h1, &dz2), (&pass.h2, &dq)].into_iter().enumerate() {
+            let _ = input.tr().mm_out(&self.g[2 * k], dz);
+            let _ = dz.sum_intlist_out(&self.g[2 * k + 1], 0, true, Kind::Float);
+        }
+        loss
+    }
+
+    /// `dL/da` `[B, |A|]` through this critic (a constant) from `dq = dL/dQ`: the gradient into
+    /// its first layer's action rows (the inputs after the `obs_dim` state values).
+    fn action_gradient(&self, pass: &CriticPass, dq: &Tensor, obs_dim: i64) -> Tensor {
+        let (dz1, _) = self.hidden_grads(pass, dq);
+        let w1 = &self.p[0];
+        dz1.mm(&w1.narrow(0, obs_dim, w1.size()[0] - obs_dim).tr())
+    }
+}
+
+/// New handles on `tensors` (the same storage), for another thread.
+fn handles(tensors: &[Tensor]) -> Vec<Tensor> {
+    tensors.iter().map(Tensor::shallow_clone).collect()
+}
+
+/// A second thread for the update's independent halves. It lives as long as its learner and
+/// runs the jobs it is sent one at a time (a thread spawned per half would cost about as much as
+/// a small matrix product).
+struct Lane {
+    jobs: mpsc::Sender<Box<dyn FnOnce() + Send>>,
+}
+
+impl Lane {
+    fn new() -> Self {
+        let (jobs, queue) = mpsc::channel::<Box<dyn FnOnce() + Send>>();
+        // The thread ends when the learner drops its sender.
+        std::thread::Builder::new()
+            .name("sac-lane".into())
+            .spawn(move || {
+                while let Ok(job) = Lane::wait(&queue) {
+                    job()
+                }
             })
-            .collect();
-        let leaves = consts.iter().map(|c| c.detach().set_requires_grad(true)).collect();
-        Params { flat, leaves, consts }
+            .expect("cannot start the SAC update's second thread");
+        Lane { jobs }
     }
 
-    /// `d loss / d params` per tensor, in flat order (undefined where `loss` does not depend
-    /// on a tensor: a zero gradient).
-    fn gradients(&self, loss: &Tensor) -> Vec<Tensor> {
-        Tensor::run_backward(&[loss], &self.leaves, false, false)
-    }
+    /// The smallest product of the two hidden widths for which the update runs on two threads.
+    /// A join costs a wake-up of the other core (up to ~0.2 ms on a virtual machine), so small
+    /// networks are faster on one: measured with `bench_sac --hidden`, two threads took 1.7x as
+    /// long at 64 wide, as long at 128, and 0.6-0.7x as long at 192 and 256.
+    const MIN_WIDTHS: usize = 160 * 160;
 
-    /// `d loss / d params` as one flat tensor (zero where `loss` does not depend on a tensor).
-    fn gradient(&self, loss: &Tensor) -> Tensor {
-        let flat: Vec<Tensor> = self
-            .gradients(loss)
-            .iter()
-            .zip(&self.leaves)
-            .map(|(g, leaf)| if g.defined() { g.reshape([-1]) } else { leaf.detach().zeros_like().view([-1]) })
-            .collect();
-        Tensor::cat(&flat, 0)
-    }
+    /// How long a side of a [`join`] polls for the other before it sleeps: a short half often
+    /// ends within it, so that its partner need not wake a sleeping core (tens of microseconds
+    /// on a virtual machine). It yields the core while it polls, and it is short, because a
+    /// worker process may share the machine: a longer poll there holds the core that the other
+    /// side, or the worker, is waiting for.
+    const SPIN: std::time::Duration = std::time::Duration::from_micros(100);
 
-    /// One Adam step of `opt` on `d loss / d params`.
-    fn descend(&self, opt: &mut FlatAdam, loss: &Tensor) {
-        if self.flat.device() == Device::Cpu {
-            opt.step_cpu(&self.flat, &self.leaves, &self.gradients(loss));
-        } else {
-            opt.step(&self.flat, &self.gradient(loss));
+    /// The next message on `rx`: polling for up to [`Lane::SPIN`], then sleeping.
+    fn wait<T>(rx: &mpsc::Receiver<T>) -> Result<T, mpsc::RecvError> {
+        let start = std::time::Instant::now();
+        loop {
+            match rx.try_recv() {
+                Ok(v) => return Ok(v),
+                Err(mpsc::TryRecvError::Disconnected) => return Err(mpsc::RecvError),
+                Err(mpsc::TryRecvError::Empty) if start.elapsed() < Self::SPIN => std::thread::yield_now(),
+                Err(mpsc::TryRecvError::Empty) => return rx.recv(),
+            }
         }
     }
 }
 
-/// The SAC learner.
+/// Runs `a` here and `b` on `lane` at the same time, or `a` then `b` without a lane: the same
+/// operations in the same order on each side either way (torch runs single-threaded in the
+/// learner), so results do not depend on it. A panic in `b` comes back as a panic here.
+fn join<A, B: Send + 'static>(lane: Option<&Lane>, a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send + 'static) -> (A, B) {
+    let Some(lane) = lane else {
+        let a = a();
+        return (a, b());
+    };
+    let (done, result) = mpsc::sync_channel(1);
+    let job = move || {
+        let _ = done.send(std::panic::catch_unwind(std::panic::AssertUnwindSafe(b)));
+    };
+    lane.jobs.send(Box::new(job)).expect("the SAC update's second thread is gone");
+    let a = a();
+    let b = Lane::wait(&result).expect("the SAC update's second thread is gone");
+    (a, b.unwrap_or_else(|e| std::panic::resume_unwind(e)))
+}
+
+/// `dL/dz = dL/dh * [h > 0]` through `h = relu(z)`.
+fn relu_backward(dh: &Tensor, h: &Tensor) -> Tensor {
+    h.threshold_backward(dh, 0.0)
+}
+
+/// The SAC learner. The update's gradients are written out by hand (no autograd): each backward
+/// pass is the chain rule of its loss through the networks' layers, checked against autograd in
+/// this module's tests.
 pub struct Sac {
     pub layout: PolicyLayout,
     pub device: Device,
@@ -143,8 +315,11 @@ pub struct Sac {
     actor: Params,
     /// Fused twin critic parameters.
     critic: Params,
-    /// Target critic (used as a constant only).
+    /// Target critic (its gradient is never used).
     target: Params,
+    /// The two critics and the two target critics, each on its own (views of the above).
+    critics: [Critic; 2],
+    targets: [Critic; 2],
     log_alpha: Params,
     actor_opt: FlatAdam,
     critic_opt: FlatAdam,
@@ -156,6 +331,11 @@ pub struct Sac {
     rng: NoiseRng,
     /// Updates done.
     pub updates: u64,
+    /// The second thread the update runs its independent halves on (the two critics, two
+    /// products of the actor's backward, the halves of each Adam step): on a CPU with two cores
+    /// or more, for networks of at least [`Lane::MIN_WIDTHS`]. Torch itself runs
+    /// single-threaded in the learner, so the bits are the same without it.
+    lane: Option<Lane>,
 }
 
 impl Sac {
@@ -185,6 +365,14 @@ impl Sac {
         let critic = Params::new(&critic0, &critic_shapes, device);
         let target = Params::new(&critic0, &critic_shapes, device);
         let log_alpha = Params::new(&[0.0], &[vec![1]], device);
+        let critics = [0, 1].map(|j| Critic::new(&critic.views, &critic.grads, j));
+        let targets = [0, 1].map(|j| Critic::new(&target.views, &[], j));
+        // On the CPU the update splits its work into two halves of its own (see `lane`); torch
+        // splitting each small product over threads as well would only add synchronisation.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if device == Device::Cpu {
+            tch::set_num_threads(1);
+        }
         let actor_opt = FlatAdam::new(&actor.flat, params.lr);
         let critic_opt = FlatAdam::new(&critic.flat, params.lr);
         let alpha_opt = FlatAdam::new(&log_alpha.flat, params.lr);
@@ -195,6 +383,8 @@ impl Sac {
             actor,
             critic,
             target,
+            critics,
+            targets,
             log_alpha,
             actor_opt,
             critic_opt,
@@ -202,7 +392,14 @@ impl Sac {
             target_entropy: -(layout.act_dim as f64),
             rng: NoiseRng::new(aerl_proto::noise::derive_seed(seed, 1)),
             updates: 0,
+            lane: (device == Device::Cpu && cores >= 2 && layout.hidden[0] * layout.hidden[1] >= Lane::MIN_WIDTHS).then(Lane::new),
         })
+    }
+
+    /// Runs the CPU update on one thread or on two (`lanes` 1 or 2); the bits do not change.
+    pub fn set_lanes(&mut self, lanes: usize) {
+        assert!((1..=2).contains(&lanes), "the update runs on 1 or 2 threads, not {lanes}");
+        self.lane = (lanes == 2 && self.device == Device::Cpu).then(Lane::new);
     }
 
     /// The actor blob in proto's layout (individual + log-std head).
@@ -213,119 +410,173 @@ impl Sac {
     /// Overwrites the actor's trunk + mean head (the individual part) with `individual`.
     pub fn set_actor_individual(&mut self, individual: &[f32]) {
         assert_eq!(individual.len(), self.layout.individual_len());
-        tch::no_grad(|| {
-            self.actor
-                .flat
-                .narrow(0, 0, individual.len() as i64)
-                .copy_(&Tensor::from_slice(individual).to_device(self.device));
-        });
+        self.actor.flat.narrow(0, 0, individual.len() as i64).copy_(&Tensor::from_slice(individual).to_device(self.device));
     }
 
     /// Current temperature `alpha = exp(log_alpha)`.
     pub fn alpha(&self) -> f64 {
-        self.log_alpha.flat.exp().double_value(&[0])
+        self.log_alpha.flat.double_value(&[0]).exp()
     }
 
-    /// Actor forward: `(mean, log_std)` for observations `[B, O]`.
+    /// Actor forward: `(mean, log_std)` for observations `[B, O]` (`log_std` not yet clamped).
     pub fn actor_forward(&self, obs: &Tensor) -> (Tensor, Tensor) {
-        // Leaves in flat order: fc1 (w, b), fc2, mean, log_std.
-        let p = &self.actor.leaves;
-        let lin = |x: &Tensor, k: usize| x.linear(&p[2 * k], Some(&p[2 * k + 1]));
-        let h = lin(&lin(obs, 0).relu(), 1).relu();
-        (lin(&h, 2), lin(&h, 3))
+        let p = Self::actor_pass(&self.actor.views, obs);
+        (p.mean, p.log_std)
     }
 
-    /// A reparameterised tanh-Gaussian sample and its log-probability: `(a, log pi(a|s))`,
-    /// `a = tanh(mean + std * eps)`, with the change of variables
-    /// `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`.
-    pub fn sample(&mut self, obs: &Tensor) -> (Tensor, Tensor) {
-        let (mean, log_std) = self.actor_forward(obs);
-        let log_std = log_std.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
-        let shape = mean.size();
-        let eps: Vec<f32> = (0..shape.iter().product::<i64>()).map(|_| self.rng.standard_normal() as f32).collect();
-        let eps = Tensor::from_slice(&eps).view(shape.as_slice()).to_device(self.device);
-        let u = &mean + log_std.exp() * &eps;
-        let gauss = (eps.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float);
-        // log|det d tanh(u)/du| = sum log(1 - tanh(u)^2).
-        let log_det = ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0;
-        (u.tanh(), gauss - log_det)
+    /// The actor's layers on `obs` (`nn.Linear`: `y = x W^T + b`). Views in flat order: fc1
+    /// (w, b), fc2, mean, log_std.
+    fn actor_pass(p: &[Tensor], obs: &Tensor) -> ActorPass {
+        let mut h1 = p[1].addmm(obs, &p[0].tr());
+        let _ = h1.relu_();
+        let mut h2 = p[3].addmm(&h1, &p[2].tr());
+        let _ = h2.relu_();
+        let (mean, log_std) = (p[5].addmm(&h2, &p[4].tr()), p[7].addmm(&h2, &p[6].tr()));
+        ActorPass { h1, h2, mean, log_std }
     }
 
-    /// Twin critic forward with parameters `p` (weights `[2, in, out]` and biases `[2, 1, out]`
-    /// per layer): `[2, B]` Q-values for `(s, a)`.
-    fn q(p: &[Tensor], obs: &Tensor, act: &Tensor) -> Tensor {
-        let x = Tensor::cat(&[obs, act], 1);
-        let b = x.size()[0];
-        let mut h = x.unsqueeze(0).expand([2, b, x.size()[1]], false);
-        let layers = p.len() / 2;
-        for k in 0..layers {
-            h = p[2 * k + 1].baddbmm(&h, &p[2 * k], 1.0, 1.0);
-            if k + 1 < layers {
-                h = h.relu();
-            }
-        }
-        h.squeeze_dim(-1)
+    /// `eps ~ N(0, I)` of `[rows, |A|]` from the learner's own stream.
+    fn draw_eps(&mut self, rows: i64) -> Tensor {
+        let eps: Vec<f32> = (0..rows as usize * self.layout.act_dim).map(|_| self.rng.standard_normal() as f32).collect();
+        Tensor::from_slice(&eps).view([rows, self.layout.act_dim as i64]).to_device(self.device)
     }
 
     /// One SAC update on `batch`. With `best = Some(phi_best)` the actor loss gets the policy
     /// direction `D(phi_RL, phi_best)` (Eq. 9) over the individual part of the actor.
     pub fn update(&mut self, batch: &Batch, best: Option<&Tensor>) -> UpdateStats {
-        let (gamma, tau) = (self.params.gamma, self.params.tau);
-        let alpha = self.log_alpha.flat.exp();
-        // Critic: y = r + gamma (1 - terminated) (min_j Q'_j(s', a') - alpha log pi(a'|s')).
-        let y = tch::no_grad(|| {
-            let (a2, logp2) = self.sample(&batch.next_obs);
-            let q2 = Self::q(&self.target.consts, &batch.next_obs, &a2).min_dim(0, false).0;
-            &batch.reward + (1.0 - &batch.terminated) * gamma * (q2 - &alpha * logp2)
-        });
-        let q = Self::q(&self.critic.leaves, &batch.obs, &batch.act);
-        let critic_loss: Tensor = (q.get(0).mse_loss(&y, Reduction::Mean) + q.get(1).mse_loss(&y, Reduction::Mean)) * 0.5;
-        self.critic.descend(&mut self.critic_opt, &critic_loss);
+        let rows = batch.obs.size()[0];
+        // The temperature of this update, before its own step.
+        let alpha = self.alpha();
+        let (eps_next, eps) = (self.draw_eps(rows), self.draw_eps(rows));
+        // The actor on s' (for the target) and on s (for its own loss): both before this update.
+        let (views, next_obs) = (handles(&self.actor.views), batch.next_obs.shallow_clone());
+        let (now, next) = join(
+            self.lane.as_ref(),
+            || {
+                let p = Self::actor_pass(&self.actor.views, &batch.obs);
+                let s = Squashed::new(&p.mean, &p.log_std, &eps);
+                (p, s)
+            },
+            move || {
+                let p = Self::actor_pass(&views, &next_obs);
+                Squashed::new(&p.mean, &p.log_std, &eps_next)
+            },
+        );
+        let critic_loss = self.critic_gradient(batch, alpha, &next);
+        self.critic_opt.step(&self.critic.flat, &self.critic.grad, self.lane.as_ref());
 
-        // Actor: E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best).
-        let (a, logp) = self.sample(&batch.obs);
-        // The critic's weights are constants here: the actor loss needs dQ/da only, so no weight
-        // gradients of the critics are computed for it.
-        let qpi = Self::q(&self.critic.consts, &batch.obs, &a).min_dim(0, false).0;
-        let mut actor_loss = (&alpha * &logp - qpi).mean(Kind::Float);
+        let actor = self.actor_gradient(batch, alpha, &now.0, &now.1, best);
+        self.actor_opt.step(&self.actor.flat, &self.actor.grad, self.lane.as_ref());
+
+        // Temperature: minimise -log_alpha (log pi + target entropy), whose gradient in
+        // log_alpha is -(E[log pi] + target entropy).
+        let log_alpha = self.log_alpha.flat.double_value(&[0]);
+        let alpha_grad = -(actor.logp_mean + self.target_entropy);
+        let _ = self.log_alpha.grad.fill_(alpha_grad);
+        self.alpha_opt.step(&self.log_alpha.flat, &self.log_alpha.grad, None);
+
+        let _ = self.target.flat.lerp_(&self.critic.flat, self.params.tau);
+        self.updates += 1;
+        UpdateStats { critic_loss, actor_loss: actor.loss, alpha_loss: log_alpha * alpha_grad, alpha: self.alpha(), direction: actor.direction }
+    }
+
+    /// The critic loss `1/2 sum_j E[(Q_j(s, a) - y)^2]`, `y = r + gamma (1 - terminated)
+    /// (min_j Q'_j(s', a') - alpha log pi(a'|s'))` with `next` the actor's sample at `s'`, and its
+    /// gradient in the critics' parameters, written into `critic.grad`; one critic per lane.
+    fn critic_gradient(&self, batch: &Batch, alpha: f64, next: &Squashed) -> f64 {
+        let x = Tensor::cat(&[&batch.next_obs, &next.a], 1);
+        let (target, xc) = (self.targets[1].handle(), x.shallow_clone());
+        let (q0, q1) = join(self.lane.as_ref(), || self.targets[0].forward(&x).0, move || target.forward(&xc).0);
+        let y: Tensor = &batch.reward + (1.0 - &batch.terminated) * self.params.gamma * (q0.minimum(&q1) - &next.logp * alpha);
+
+        let x = Tensor::cat(&[&batch.obs, &batch.act], 1);
+        let (critic, xc, yc) = (self.critics[1].handle(), x.shallow_clone(), y.shallow_clone());
+        let (l0, l1) = join(self.lane.as_ref(), || self.critics[0].fit(&x, &y), move || critic.fit(&xc, &yc));
+        l0 + l1
+    }
+
+    /// The actor loss `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` with the
+    /// actor's pass `pass` on `s` and its sample `s`, and its gradient in the actor's parameters,
+    /// written into `actor.grad`. The critics are constants here: only `dQ/da` is taken through
+    /// them, one critic per lane.
+    fn actor_gradient(&self, batch: &Batch, alpha: f64, pass: &ActorPass, s: &Squashed, best: Option<&Tensor>) -> ActorStep {
+        let (pa, ga) = (&self.actor.views, &self.actor.grads);
+        let x = Tensor::cat(&[&batch.obs, &s.a], 1);
+        let (critic, xc) = (self.critics[1].handle(), x.shallow_clone());
+        let ((q0, p0), (q1, p1)) = join(self.lane.as_ref(), || self.critics[0].forward(&x), move || critic.forward(&xc));
+        let rows = q0.size()[0] as f64;
+        let mut loss = (&s.logp * alpha - q0.minimum(&q1)).mean(Kind::Float).double_value(&[]);
+        // dL/dQ_j = -1/B on the critic that is the minimum (the first on a tie), 0 on the other.
+        let first = q0.le_tensor(&q1);
+        let dq0 = first.to_kind(Kind::Float) * (-1.0 / rows);
+        let dq1 = first.logical_not().to_kind(Kind::Float) * (-1.0 / rows);
+        let (critic, obs_dim) = (self.critics[1].handle(), self.layout.obs_dim as i64);
+        let (da0, da1) =
+            join(self.lane.as_ref(), || self.critics[0].action_gradient(&p0, &dq0, obs_dim), move || critic.action_gradient(&p1, &dq1, obs_dim));
+        // dL/du = dL/da (1 - a^2) + (alpha / B) d log pi/du, with d log pi/du = 2 tanh(u) = 2a
+        // (the Gaussian term does not depend on u given eps); dL/dmean = dL/du, and
+        // dL/dlog_std = (dL/du std eps - alpha / B) where the clamp passes.
+        let du = (da0 + da1) * (1.0 - s.a.square()) + &s.a * (2.0 * alpha / rows);
+        let dlog_std = (&du * &s.noise - alpha / rows) * &s.inside;
+        // The heads, then the trunk: dW = dz^T x, db = sum over the batch, dx = dz W.
+        let _ = du.tr().mm_out(&ga[4], &pass.h2);
+        let _ = du.sum_intlist_out(&ga[5], 0, false, Kind::Float);
+        let _ = dlog_std.tr().mm_out(&ga[6], &pass.h2);
+        let _ = dlog_std.sum_intlist_out(&ga[7], 0, false, Kind::Float);
+        let dz2 = relu_backward(&dlog_std.mm(&pa[6]).addmm(&du, &pa[4]), &pass.h2);
+        // fc2's weight gradient on one lane, the gradient down to fc1 and its weights on the other.
+        let (g, dz, h1) = (handles(&ga[2..4]), dz2.shallow_clone(), pass.h1.shallow_clone());
+        join(
+            self.lane.as_ref(),
+            || {
+                let dz1 = relu_backward(&dz2.mm(&pa[2]), &pass.h1);
+                let _ = dz1.tr().mm_out(&ga[0], &batch.obs);
+                let _ = dz1.sum_intlist_out(&ga[1], 0, false, Kind::Float);
+            },
+            move || {
+                let _ = dz.tr().mm_out(&g[0], &h1);
+                let _ = dz.sum_intlist_out(&g[1], 0, false, Kind::Float);
+            },
+        );
         let mut direction = 0.0;
         if let Some(best) = best {
-            let d = self.direction_term(best);
-            direction = d.double_value(&[]);
-            actor_loss = actor_loss + d;
+            let (d, gradient) = self.direction_and_gradient(best);
+            direction = d;
+            loss += d;
+            let _ = self.actor.grad.narrow(0, 0, gradient.numel() as i64).g_add_(&gradient);
         }
-        self.actor.descend(&mut self.actor_opt, &actor_loss);
+        ActorStep { loss, logp_mean: s.logp.mean(Kind::Float).double_value(&[]), direction }
+    }
 
-        // Temperature: minimise -log_alpha (log pi + target entropy).
-        let alpha_loss = -(&self.log_alpha.leaves[0] * (logp.detach() + self.target_entropy)).mean(Kind::Float);
-        self.log_alpha.descend(&mut self.alpha_opt, &alpha_loss);
-
-        tch::no_grad(|| {
-            let _ = self.target.flat.lerp_(&self.critic.flat, tau);
-        });
-        self.updates += 1;
-        UpdateStats {
-            critic_loss: critic_loss.double_value(&[]),
-            actor_loss: actor_loss.double_value(&[]),
-            alpha_loss: alpha_loss.double_value(&[]),
-            alpha: self.alpha(),
-            direction,
+    /// `D(phi_RL, phi_best)` over the actor's individual part: Eq. 7 (`kappa ||phi_RL -
+    /// phi_best||_1`) or Eq. 8 (`kappa ||phi_RL - phi_best||_2`), `phi_best` a constant; and its
+    /// gradient in `phi_RL`, Eq. 11 (`kappa sign(diff)`) or Eq. 12 (`kappa diff / ||diff||`, 0 at
+    /// `diff = 0`).
+    fn direction_and_gradient(&self, best: &Tensor) -> (f64, Tensor) {
+        let diff = self.actor.flat.narrow(0, 0, self.layout.individual_len() as i64) - best;
+        let kappa = self.params.kappa;
+        match self.params.direction {
+            Direction::L1 => (kappa * diff.abs().sum(Kind::Float).double_value(&[]), diff.sign() * kappa),
+            Direction::L2 => {
+                let norm = diff.norm().double_value(&[]);
+                let gradient = if norm > 0.0 { diff * (kappa / norm) } else { diff.zeros_like() };
+                (kappa * norm, gradient)
+            }
+            Direction::None => (0.0, diff.zeros_like()),
         }
     }
 
-    /// Eq. 7 (`kappa ||phi_RL - phi_best||_1`) or Eq. 8 (`kappa ||phi_RL - phi_best||_2`) over the
-    /// actor's individual part; `phi_best` is a constant. Its gradient is Eq. 11 / Eq. 12.
-    pub fn direction_term(&self, best: &Tensor) -> Tensor {
-        // The individual part: the leading leaves, a weight and a bias per layer of an individual.
-        let n = 2 * self.layout.individual_layers().len();
-        let individual: Vec<Tensor> = self.actor.leaves[..n].iter().map(|t| t.view([-1])).collect();
-        let diff = Tensor::cat(&individual, 0) - best;
-        let kappa = self.params.kappa;
-        match self.params.direction {
-            Direction::L1 => diff.abs().sum(Kind::Float) * kappa,
-            Direction::L2 => diff.norm() * kappa,
-            Direction::None => Tensor::zeros([], (Kind::Float, self.device)),
-        }
+    /// `D(phi_RL, phi_best)` of Eq. 7/8 (0 when the direction term is off).
+    pub fn direction_term(&self, best: &Tensor) -> f64 {
+        self.direction_and_gradient(best).0
+    }
+
+    /// The gradient of the direction term with respect to the whole actor (Eq. 11/12; zero on
+    /// the log-std head, which is not part of an individual).
+    pub fn direction_gradient(&self, best: &Tensor) -> Vec<f32> {
+        let mut g = to_vec(&self.direction_and_gradient(best).1);
+        g.resize(self.layout.actor_len(), 0.0);
+        g
     }
 
     /// Everything needed to continue exactly: parameters, target, optimizer moments, the
@@ -354,12 +605,10 @@ impl Sac {
         check("critic", s.critic.len(), critic_len(&self.layout))?;
         check("target critic", s.target.len(), critic_len(&self.layout))?;
         let dev = self.device;
-        tch::no_grad(|| {
-            self.actor.flat.copy_(&Tensor::from_slice(&s.actor).to_device(dev));
-            self.critic.flat.copy_(&Tensor::from_slice(&s.critic).to_device(dev));
-            self.target.flat.copy_(&Tensor::from_slice(&s.target).to_device(dev));
-            self.log_alpha.flat.copy_(&Tensor::from_slice(&[s.log_alpha]).to_device(dev));
-        });
+        self.actor.flat.copy_(&Tensor::from_slice(&s.actor).to_device(dev));
+        self.critic.flat.copy_(&Tensor::from_slice(&s.critic).to_device(dev));
+        self.target.flat.copy_(&Tensor::from_slice(&s.target).to_device(dev));
+        self.log_alpha.flat.copy_(&Tensor::from_slice(&[s.log_alpha]).to_device(dev));
         self.actor_opt.restore(&s.actor_opt, dev)?;
         self.critic_opt.restore(&s.critic_opt, dev)?;
         self.alpha_opt.restore(&s.alpha_opt, dev)?;
@@ -368,27 +617,20 @@ impl Sac {
         Ok(())
     }
 
-    /// The gradient of the direction term with respect to the whole actor (for tests).
-    pub fn direction_gradient(&mut self, best: &Tensor) -> Vec<f32> {
-        if self.params.direction == Direction::None {
-            return vec![0.0; self.layout.actor_len()];
-        }
-        to_vec(&self.actor.gradient(&self.direction_term(best)))
-    }
-
     /// A constant tensor of an individual (`phi_best`), on the learner's device.
     pub fn constant(&self, individual: &[f32]) -> Tensor {
         Tensor::from_slice(individual).to_device(self.device)
     }
 }
 
-/// Gives torch every core of this machine, whatever the number of local workers: the learner
-/// spends its time in the SAC phase, while the workers only run the next generation's ES
-/// individuals; and a thread count that followed the workers would make the run depend on them
-/// (some of the update's matrix products, e.g. the gradient of 6-row action heads, split their
-/// sums by thread).
-pub fn use_every_core() {
-    tch::set_num_threads(std::thread::available_parallelism().map_or(1, |n| n.get()) as i32);
+/// What the actor's step reports.
+struct ActorStep {
+    /// The actor loss, direction term included.
+    loss: f64,
+    /// `E[log pi(a|s)]`, for the temperature's gradient.
+    logp_mean: f64,
+    /// `D(phi_RL, phi_best)` (0 without `best`).
+    direction: f64,
 }
 
 /// The learner's torch device for `device` = `"auto"` (CUDA if torch sees a device, else the
@@ -477,15 +719,16 @@ fn keep_freed_heap() {
     }
 }
 
-/// The values of a contiguous f32 CPU tensor as a mutable slice.
+/// Values `[start, end)` of a contiguous f32 CPU tensor as a mutable slice.
 ///
 /// # Safety
-/// The caller holds no other reference to the tensor's storage while the slice lives.
-unsafe fn cpu_f32<'a>(t: &'a Tensor) -> &'a mut [f32] {
+/// The caller holds no other reference to these values of the tensor's storage while the slice
+/// lives.
+unsafe fn cpu_f32(t: &Tensor, start: usize, end: usize) -> &mut [f32] {
     assert!(t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous(), "a contiguous f32 CPU tensor");
-    let n = t.numel();
-    // SAFETY: `data_ptr` points at `n` f32 values (checked above) that live as long as `t`.
-    unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) }
+    assert!(start <= end && end <= t.numel(), "values {start}..{end} of a tensor of {}", t.numel());
+    // SAFETY: `data_ptr` points at `numel` f32 values (checked above) that live as long as `t`.
+    unsafe { std::slice::from_raw_parts_mut((t.data_ptr() as *mut f32).add(start), end - start) }
 }
 
 fn to_vec(t: &Tensor) -> Vec<f32> {
@@ -540,54 +783,49 @@ impl FlatAdam {
         (self.lr / bc1, bc2.sqrt())
     }
 
-    /// With gradient `g`: `m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2;
-    /// p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`, in torch operations (any device).
-    fn step(&mut self, param: &Tensor, g: &Tensor) {
-        let (step, sqrt_bc2) = self.next_step();
-        tch::no_grad(|| {
-            // In place, two temporaries: m, v as lerps towards g, g^2; then
-            // p += m / d with d = -(sqrt(v) / sqrt(bc2) + eps) / step.
-            let _ = self.m.lerp_(g, 1.0 - Self::BETA1);
-            let _ = self.v.lerp_(&g.square(), 1.0 - Self::BETA2);
-            let mut d = self.v.sqrt();
-            let _ = d.g_div_scalar_(sqrt_bc2).g_add_scalar_(Self::EPS).g_mul_scalar_(-1.0 / step);
-            let _ = param.shallow_clone().addcdiv_(&self.m, &d);
-        });
+    /// One Adam step with the flat gradient `g`: `m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2;
+    /// p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`. On the CPU in one pass over
+    /// parameters, moments and gradient, its two halves on two threads with a `lane`; elsewhere in torch
+    /// operations.
+    fn step(&mut self, param: &Tensor, g: &Tensor, lane: Option<&Lane>) {
+        if param.device() == Device::Cpu { self.step_cpu(param, g, lane) } else { self.step_torch(param, g) }
     }
 
-    /// [`FlatAdam::step`] on the CPU in one pass over parameters, moments and the gradients
-    /// `grads` of the tensors `leaves` (flat order; an undefined gradient is zero), instead of
-    /// eight passes and a concatenation of torch operations: the same formula in f32.
-    fn step_cpu(&mut self, param: &Tensor, leaves: &[Tensor], grads: &[Tensor]) {
+    /// [`FlatAdam::step`] in torch operations (any device).
+    fn step_torch(&mut self, param: &Tensor, g: &Tensor) {
+        let (step, sqrt_bc2) = self.next_step();
+        // In place, two temporaries: m, v as lerps towards g, g^2; then
+        // p += m / d with d = -(sqrt(v) / sqrt(bc2) + eps) / step.
+        let _ = self.m.lerp_(g, 1.0 - Self::BETA1);
+        let _ = self.v.lerp_(&g.square(), 1.0 - Self::BETA2);
+        let mut d = self.v.sqrt();
+        let _ = d.g_div_scalar_(sqrt_bc2).g_add_scalar_(Self::EPS).g_mul_scalar_(-1.0 / step);
+        let _ = param.shallow_clone().addcdiv_(&self.m, &d);
+    }
+
+    /// [`FlatAdam::step`] on the CPU in one pass, instead of eight passes of torch operations:
+    /// the same formula in f32, elementwise, so splitting it between lanes changes no bit.
+    fn step_cpu(&mut self, param: &Tensor, g: &Tensor, lane: Option<&Lane>) {
         let (step, sqrt_bc2) = self.next_step();
         let (b1, b2) = ((1.0 - Self::BETA1) as f32, (1.0 - Self::BETA2) as f32);
         let (step, inv_sqrt_bc2, eps) = (step as f32, (1.0 / sqrt_bc2) as f32, Self::EPS as f32);
-        // SAFETY: parameters and moments are distinct contiguous f32 CPU tensors of their own
-        // storage (checked in `cpu_f32`), and no other reference to them lives during the loop.
-        let (p, m, v) = unsafe { (cpu_f32(param), cpu_f32(&self.m), cpu_f32(&self.v)) };
-        let mut off = 0;
-        for (leaf, g) in leaves.iter().zip(grads) {
-            let len = leaf.numel();
-            let g = g.defined().then(|| g.contiguous());
-            // SAFETY: a contiguous f32 CPU gradient of `len` values, read only.
-            let g: Option<&[f32]> = g.as_ref().map(|g| unsafe { &*cpu_f32(g) });
-            let (p, m, v) = (&mut p[off..off + len], &mut m[off..off + len], &mut v[off..off + len]);
-            let adam = |p: &mut f32, m: &mut f32, v: &mut f32, g: f32| {
+        let n = param.numel();
+        assert!(g.numel() == n && self.m.numel() == n && self.v.numel() == n, "a gradient and moments of the parameters' size");
+        // Values [start, end) of parameters, moments and gradient: distinct tensors of their own
+        // storage, and the two halves touch disjoint ranges of them.
+        let tensors = [param, &self.m, &self.v, g].map(Tensor::shallow_clone);
+        let adam = move |[p, m, v, g]: [Tensor; 4], start: usize, end: usize| {
+            // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`) of `n` values; this call
+            // is the only one touching [start, end) of any of them, and it only reads `g`.
+            let (p, m, v, g) = unsafe { (cpu_f32(&p, start, end), cpu_f32(&m, start, end), cpu_f32(&v, start, end), &*cpu_f32(&g, start, end)) };
+            for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
                 *m += b1 * (g - *m);
                 *v += b2 * (g * g - *v);
                 *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
-            };
-            let pmv = p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut());
-            match g {
-                Some(g) => {
-                    assert_eq!(g.len(), len, "a gradient of its tensor's size");
-                    pmv.zip(g).for_each(|(((p, m), v), &g)| adam(p, m, v, g));
-                }
-                None => pmv.for_each(|((p, m), v)| adam(p, m, v, 0.0)),
             }
-            off += len;
-        }
-        assert_eq!(off, p.len(), "the tensors must cover the parameters");
+        };
+        let second = tensors.each_ref().map(Tensor::shallow_clone);
+        join(lane, || adam(tensors, 0, n / 2), move || adam(second, n / 2, n));
     }
 
     fn state(&self) -> AdamState {
@@ -597,44 +835,175 @@ impl FlatAdam {
     fn restore(&mut self, s: &AdamState, device: Device) -> anyhow::Result<()> {
         let n = self.m.numel();
         anyhow::ensure!(s.m.len() == n && s.v.len() == n, "checkpoint's optimizer state has {} values, the network {n}", s.m.len());
-        tch::no_grad(|| {
-            self.m.copy_(&Tensor::from_slice(&s.m).to_device(device));
-            self.v.copy_(&Tensor::from_slice(&s.v).to_device(device));
-        });
+        self.m.copy_(&Tensor::from_slice(&s.m).to_device(device));
+        self.v.copy_(&Tensor::from_slice(&s.v).to_device(device));
         self.t = s.t;
         Ok(())
     }
 }
 
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tch::Reduction;
 
     /// The one-pass CPU Adam is torch's Adam: the same moments and parameters as the
     /// torch-operation step over several steps (to f32 rounding, which torch's fused
-    /// multiply-adds do their own way), an undefined gradient counting as zero.
+    /// multiply-adds do their own way: within 1e-5 of each tensor's largest value).
     #[test]
     fn the_one_pass_cpu_adam_is_the_torch_operation_adam() {
         let mut rng = NoiseRng::new(3);
         let values: Vec<f32> = (0..700).map(|_| rng.standard_normal() as f32).collect();
         let (a, b) = (Tensor::from_slice(&values), Tensor::from_slice(&values));
-        let leaves = [a.narrow(0, 0, 500), a.narrow(0, 500, 200)];
         let (mut fused, mut reference) = (FlatAdam::new(&a, 3e-4), FlatAdam::new(&b, 3e-4));
-        for t in 0..6 {
+        for _ in 0..6 {
             let g: Vec<f32> = (0..700).map(|_| rng.standard_normal() as f32).collect();
             let g = Tensor::from_slice(&g);
-            // Every other step the second tensor has no gradient.
-            let second = if t % 2 == 0 { g.narrow(0, 500, 200) } else { Tensor::new() };
-            let flat = if t % 2 == 0 { g.shallow_clone() } else { Tensor::cat(&[g.narrow(0, 0, 500), Tensor::zeros([200], (Kind::Float, Device::Cpu))], 0) };
-            fused.step_cpu(&a, &leaves, &[g.narrow(0, 0, 500), second]);
-            reference.step(&b, &flat);
+            fused.step_cpu(&a, &g, Some(&Lane::new()));
+            reference.step_torch(&b, &g);
         }
         for (what, x, y) in [("parameters", &a, &b), ("m", &fused.m, &reference.m), ("v", &fused.v, &reference.v)] {
             let (x, y) = (to_vec(x), to_vec(y));
+            let scale = y.iter().fold(0f32, |m, v| m.max(v.abs()));
             for (i, (p, q)) in x.iter().zip(&y).enumerate() {
-                assert!((p - q).abs() <= 1e-5 * q.abs().max(1e-3), "{what}[{i}]: {p} vs {q}");
+                assert!((p - q).abs() <= 1e-5 * scale, "{what}[{i}]: {p} vs {q}");
             }
         }
         assert!(to_vec(&a) != values, "the parameters moved");
+    }
+
+    /// Copies of a network's tensors as autograd leaves.
+    fn leaves(p: &Params) -> Vec<Tensor> {
+        p.views.iter().map(|v| v.copy().set_requires_grad(true)).collect()
+    }
+
+    fn flat_gradient(loss: &Tensor, leaves: &[Tensor]) -> Vec<f32> {
+        Tensor::run_backward(&[loss], leaves, false, false).iter().flat_map(|g| to_vec(g)).collect()
+    }
+
+    /// Each of `got`'s tensors (split like `views`) within 1e-4 of the largest value of `want`'s.
+    fn assert_close(what: &str, got: &Tensor, want: &[f32], views: &[Tensor]) {
+        let got = to_vec(got);
+        let mut off = 0;
+        for (k, v) in views.iter().enumerate() {
+            let (g, w) = (&got[off..off + v.numel()], &want[off..off + v.numel()]);
+            let scale = w.iter().fold(0f32, |m, x| m.max(x.abs()));
+            for (i, (a, b)) in g.iter().zip(w).enumerate() {
+                assert!((a - b).abs() <= 1e-4 * scale + 1e-7, "{what} tensor {k} [{i}]: {a} by hand vs {b} by autograd (scale {scale})");
+            }
+            off += v.numel();
+        }
+    }
+
+    /// Both critics' `Q(s, a)` as `[2, B]`, from the fused views `p` (autograd leaves or not).
+    fn twin_q(p: &[Tensor], obs: &Tensor, act: &Tensor) -> Tensor {
+        let x = Tensor::cat(&[obs, act], 1);
+        Tensor::stack(&[Critic::new(p, &[], 0).forward(&x).0, Critic::new(p, &[], 1).forward(&x).0], 0)
+    }
+
+    /// A tensor of `shape` with standard normal values from `rng`.
+    fn normal(rng: &mut NoiseRng, shape: &[i64]) -> Tensor {
+        let n: i64 = shape.iter().product();
+        Tensor::from_slice(&(0..n).map(|_| rng.standard_normal() as f32).collect::<Vec<_>>()).view(shape)
+    }
+
+    /// A minibatch of `rows` random transitions, some terminal.
+    fn random_batch(layout: &PolicyLayout, rows: i64, rng: &mut NoiseRng) -> Batch {
+        let mut normal = |shape: &[i64]| normal(rng, shape);
+        let (o, a) = (layout.obs_dim as i64, layout.act_dim as i64);
+        Batch {
+            obs: normal(&[rows, o]),
+            act: normal(&[rows, a]).tanh(),
+            reward: normal(&[rows]),
+            next_obs: normal(&[rows, o]),
+            terminated: Tensor::from_slice(&(0..rows).map(|i| (i % 7 == 3) as i32 as f32).collect::<Vec<_>>()),
+        }
+    }
+
+    /// The update gives the same bits on one lane as on two: each lane's work is the same
+    /// single-threaded torch operations either way.
+    #[test]
+    fn one_lane_and_two_give_the_same_bits() {
+        let layout = PolicyLayout { obs_dim: 7, act_dim: 2, hidden: [48, 40] };
+        let params = SacParams { lr: 1e-3, gamma: 0.99, tau: 0.01, direction: Direction::L2, kappa: 0.1 };
+        let mut rng = NoiseRng::new(9);
+        let batches: Vec<Batch> = (0..4).map(|_| random_batch(&layout, 64, &mut rng)).collect();
+        let mut runs = [1, 2].map(|lanes| {
+            let mut sac = Sac::new(layout, params, Device::Cpu, 3).unwrap();
+            sac.set_lanes(lanes);
+            sac
+        });
+        let best = runs[0].constant(&vec![0.01; layout.individual_len()]);
+        for b in &batches {
+            let [one, two] = &mut runs;
+            let (s1, s2) = (one.update(b, Some(&best)), two.update(b, Some(&best)));
+            assert_eq!(format!("{s1:?}"), format!("{s2:?}"));
+        }
+        assert_eq!(runs[0].state(), runs[1].state(), "one lane and two differ");
+        assert_ne!(runs[0].actor_blob(), Sac::new(layout, params, Device::Cpu, 3).unwrap().actor_blob(), "the actor moved");
+    }
+
+    /// The hand-written gradients of the critic, actor (with each direction term) and temperature
+    /// losses are autograd's through the same forward passes, on a network with unequal widths,
+    /// a batch with terminal states, and an actor whose log-std is clamped in one action dimension.
+    #[test]
+    fn the_hand_written_gradients_are_autograds() {
+        let layout = PolicyLayout { obs_dim: 5, act_dim: 3, hidden: [32, 24] };
+        let rows = 40i64;
+        let mut rng = NoiseRng::new(7);
+        let batch = random_batch(&layout, rows, &mut rng);
+        let (eps_next, eps) = (normal(&mut rng, &[rows, 3]), normal(&mut rng, &[rows, 3]));
+        for (direction, kappa) in [(Direction::None, 0.0), (Direction::L1, 0.02), (Direction::L2, 0.3)] {
+            let params = SacParams { lr: 1e-2, gamma: 0.99, tau: 0.05, direction, kappa };
+            let mut sac = Sac::new(layout, params, Device::Cpu, 5).unwrap();
+            // Move every network off its initialisation (target != critic, alpha != 1).
+            let best = sac.constant(&sac.actor_blob()[..layout.individual_len()].iter().map(|v| v + 0.01).collect::<Vec<_>>());
+            for _ in 0..5 {
+                sac.update(&batch, Some(&best));
+            }
+            // log_std of the first action dimension above its clamp for every state.
+            let _ = sac.actor.views[7].narrow(0, 0, 1).fill_(LOG_STD_MAX as f64 + 40.0);
+            let alpha = sac.alpha();
+
+            let (actor_c, target_c) = (&sac.actor.views, &sac.target.views);
+            let next = Sac::actor_pass(actor_c, &batch.next_obs);
+            let next = Squashed::new(&next.mean, &next.log_std, &eps_next);
+            let critic_loss = sac.critic_gradient(&batch, alpha, &next);
+            let q_next = twin_q(target_c, &batch.next_obs, &next.a).min_dim(0, false).0;
+            let y = &batch.reward + (1.0 - &batch.terminated) * 0.99 * (q_next - &next.logp * alpha);
+            let critic = leaves(&sac.critic);
+            let q = twin_q(&critic, &batch.obs, &batch.act);
+            let loss = (q.get(0).mse_loss(&y, Reduction::Mean) + q.get(1).mse_loss(&y, Reduction::Mean)) * 0.5;
+            assert!((critic_loss - loss.double_value(&[])).abs() <= 1e-5 * critic_loss.abs(), "critic loss {critic_loss} vs {}", loss.double_value(&[]));
+            assert_close("critic", &sac.critic.grad, &flat_gradient(&loss, &critic), &sac.critic.views);
+
+            let now = Sac::actor_pass(&sac.actor.views, &batch.obs);
+            let sample = Squashed::new(&now.mean, &now.log_std, &eps);
+            let step = sac.actor_gradient(&batch, alpha, &now, &sample, (direction != Direction::None).then_some(&best));
+            let actor = leaves(&sac.actor);
+            let pass = Sac::actor_pass(&actor, &batch.obs);
+            let Squashed { a, logp, .. } = Squashed::new(&pass.mean, &pass.log_std, &eps);
+            let mut loss = (&logp * alpha - twin_q(&sac.critic.views, &batch.obs, &a).min_dim(0, false).0).mean(Kind::Float);
+            let individual: Vec<Tensor> = actor[..6].iter().map(|t| t.view([-1])).collect();
+            let diff = Tensor::cat(&individual, 0) - &best;
+            match direction {
+                Direction::L1 => loss = loss + diff.abs().sum(Kind::Float) * kappa,
+                Direction::L2 => loss = loss + diff.norm() * kappa,
+                Direction::None => {}
+            }
+            let close = |x: f64, y: f64| (x - y).abs() <= 1e-5 * y.abs().max(1.0);
+            assert!(close(step.loss, loss.double_value(&[])), "actor loss {} vs {}", step.loss, loss.double_value(&[]));
+            let want = flat_gradient(&loss, &actor);
+            assert_close("actor", &sac.actor.grad, &want, &sac.actor.views);
+            let clamped = layout.actor_len() - layout.act_dim;
+            assert_eq!(want[clamped], 0.0, "the clamped log-std has no gradient");
+
+            // The temperature: d/dlog_alpha of -log_alpha (log pi + target entropy).
+            let log_alpha = leaves(&sac.log_alpha);
+            let alpha_loss = -(&log_alpha[0] * (logp.detach() + sac.target_entropy)).mean(Kind::Float);
+            let want = flat_gradient(&alpha_loss, &log_alpha)[0] as f64;
+            assert!(close(-(step.logp_mean + sac.target_entropy), want), "alpha gradient {} vs {want}", -(step.logp_mean + sac.target_entropy));
+        }
     }
 }

@@ -153,7 +153,6 @@ pub fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::pa
         // Loopback for the local workers, any free port.
         listen.push("tcp/127.0.0.1:0".into());
     }
-    crate::algo::sac::use_every_core();
     let session = cluster::open(session::config(zenoh_config, Role::Router, &[], &listen)?)?;
     let locators = cluster::locators(&session);
     if remote {
