@@ -20,6 +20,50 @@ pub enum CodecError {
     Encode(String),
 }
 
+/// The little-endian bytes of `values`: their own memory on a little-endian machine (no copy),
+/// else a copy.
+pub fn le_bytes(values: &[f32]) -> std::borrow::Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        // SAFETY: `f32` has no padding and every byte pattern is a valid `u8`; the slice covers
+        // exactly the values' memory and borrows them.
+        std::borrow::Cow::Borrowed(unsafe { std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), std::mem::size_of_val(values)) })
+    } else {
+        std::borrow::Cow::Owned(values.iter().flat_map(|v| v.to_le_bytes()).collect())
+    }
+}
+
+/// The serde form of a `Vec<f32>` as one byte string of its little-endian values (`#[serde(with =
+/// "crate::codec::f32_bytes")]`): serde's value-at-a-time form costs about 2 ns a value, this one
+/// a copy (a blob of the paper's network: 120-160 us to encode, against a few).
+pub mod f32_bytes {
+    use serde::{Deserializer, Serializer, de};
+
+    pub fn serialize<S: Serializer>(values: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(&super::le_bytes(values))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        d.deserialize_bytes(Values)
+    }
+
+    struct Values;
+
+    impl de::Visitor<'_> for Values {
+        type Value = Vec<f32>;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a byte string of little-endian f32 values")
+        }
+
+        fn visit_bytes<E: de::Error>(self, bytes: &[u8]) -> Result<Vec<f32>, E> {
+            if bytes.len() % 4 != 0 {
+                return Err(E::custom(format!("{} bytes are not a whole number of f32 values (4 bytes each)", bytes.len())));
+            }
+            Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+        }
+    }
+}
+
 fn config() -> impl bincode::config::Config {
     bincode::config::standard().with_limit::<MAX_MESSAGE_BYTES>()
 }

@@ -20,4 +20,4 @@ pub mod noise;
 pub mod recipe;
 
 /// Version of the learner-worker protocol; every message carries it.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;

@@ -76,16 +76,7 @@ pub struct BlobId(pub u128);
 impl BlobId {
     /// The address of `values`.
     pub fn of(values: &[f32]) -> Self {
-        let mut h = xxhash_rust::xxh3::Xxh3::new();
-        // Little-endian bytes, a chunk at a time (one hasher call per value is 10x slower).
-        let mut bytes = [0u8; 4 * 1024];
-        for chunk in values.chunks(1024) {
-            for (b, v) in bytes.chunks_exact_mut(4).zip(chunk) {
-                b.copy_from_slice(&v.to_le_bytes());
-            }
-            h.update(&bytes[..4 * chunk.len()]);
-        }
-        BlobId(h.digest128())
+        BlobId(xxhash_rust::xxh3::xxh3_128(&codec::le_bytes(values)))
     }
 
     /// The address under which a worker caches what `recipe` builds for `layout` (the hash of
@@ -115,6 +106,8 @@ impl std::str::FromStr for BlobId {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Blob {
     pub id: BlobId,
+    /// On the wire as one byte string (see [`codec::f32_bytes`]).
+    #[serde(with = "crate::codec::f32_bytes")]
     pub values: Vec<f32>,
 }
 
@@ -353,12 +346,46 @@ mod tests {
         assert_eq!(a, BlobId::of(&[1.0, 2.0, 3.0]));
         assert_ne!(a, BlobId::of(&[1.0, 2.0, 3.0000002]));
         assert_ne!(BlobId::of(&[0.0]), BlobId::of(&[-0.0]));
-        // Chunked hashing is the hash of the whole byte string.
+        // The address is the hash of the values' little-endian byte string.
         let long: Vec<f32> = (0..2500).map(|i| i as f32 * 0.5).collect();
         let bytes: Vec<u8> = long.iter().flat_map(|v| v.to_le_bytes()).collect();
         assert_eq!(BlobId::of(&long).0, xxhash_rust::xxh3::xxh3_128(&bytes));
         assert_eq!(a.to_string().parse::<BlobId>().unwrap(), a);
         assert!("xyz".parse::<BlobId>().is_err());
+    }
+
+    /// A blob crosses the wire as its values' bytes: every value back bit for bit (negative
+    /// zero, a NaN's payload, subnormals), and a byte string that is not whole values, or any
+    /// prefix of the message, refused.
+    #[test]
+    fn blobs_cross_the_wire_bit_for_bit() {
+        let mut values: Vec<f32> = (0..1001).map(|i| (i as f32 * 0.37).sin() * 1e3).collect();
+        values.extend([-0.0, f32::from_bits(0x7fc0_1234), f32::from_bits(1), f32::MAX, f32::NEG_INFINITY]);
+        let blob = Blob { id: BlobId::of(&values), values };
+        let bytes = encode("run-a", &blob).unwrap();
+        assert!(bytes.len() < 4 * blob.values.len() + 64, "{} bytes for {} values", bytes.len(), blob.values.len());
+        let (_, back): (String, Blob) = decode(&bytes, MAX_BLOB_BYTES, Some("run-a")).unwrap();
+        assert_eq!(back.id, blob.id);
+        assert_eq!(back.values.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), blob.values.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(BlobId::of(&back.values), blob.id);
+        for n in [0, 1, 17, bytes.len() / 2, bytes.len() - 1] {
+            assert!(decode::<Blob>(&bytes[..n], MAX_BLOB_BYTES, None).is_err(), "prefix of {n} bytes accepted");
+        }
+        // Three values and two bytes: no whole number of f32s.
+        let ragged = codec::encode(&(PROTOCOL_VERSION, "run-a", blob.id, serde_bytes_of(&[0u8; 14]))).unwrap();
+        let err = decode::<Blob>(&ragged, MAX_BLOB_BYTES, None).unwrap_err().to_string();
+        assert!(err.contains("14 bytes are not a whole number of f32 values"), "{err}");
+    }
+
+    /// A byte string in serde's bytes form.
+    fn serde_bytes_of(bytes: &[u8]) -> impl Serialize + '_ {
+        struct Bytes<'a>(&'a [u8]);
+        impl Serialize for Bytes<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_bytes(self.0)
+            }
+        }
+        Bytes(bytes)
     }
 
     #[test]

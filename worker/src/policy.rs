@@ -3,8 +3,9 @@
 //! (-1, 1); [`aerl_proto::layout::scale_action`] maps them to a task's bounds.
 //!
 //! The weights are stored transposed (`[in, out]`) so that each layer is a sequence of
-//! `y += x_j * W[:, j]` over contiguous rows: it vectorises at any SIMD width and sums in one
-//! fixed order, so every CPU gives the same bits (no FMA is ever used).
+//! `y = fma(x_j, W[:, j], y)` over contiguous rows: it vectorises at any SIMD width and sums in
+//! one fixed order, each term one fused multiply-add (rounded once, as IEEE 754 defines it), so
+//! every CPU gives the same bits.
 
 use aerl_proto::detmath;
 use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN, Linear, PolicyLayout};
@@ -88,20 +89,21 @@ impl Dense {
     }
 }
 
-/// `acc[l] += x[j] * w[j * B + l]` for every input `j` in order, lane by lane.
+/// `acc[l] = fma(x[j], w[j * B + l], acc[l])` for every input `j` in order, lane by lane (in
+/// software where the CPU has no FMA unit: slow, but the same bits).
 fn kernel_portable(x: &[f32], w: &[f32], acc: &mut [f32]) {
     let b = acc.len();
     for (&xj, wj) in x.iter().zip(w.chunks_exact(b)) {
         for (a, &wv) in acc.iter_mut().zip(wj) {
-            *a += xj * wv;
+            *a = xj.mul_add(wv, *a);
         }
     }
 }
 
-/// The same sums as [`kernel_portable`] with `K` AVX2 registers of 8 lanes (`acc.len() == 8 K`):
-/// a separate multiply and add, never a fused one, so the bits are the portable path's.
+/// The same sums as [`kernel_portable`] with `K` AVX2 registers of 8 lanes (`acc.len() == 8 K`),
+/// one fused multiply-add per term, so the bits are the portable path's.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn kernel_avx2<const K: usize>(x: &[f32], w: &[f32], acc: &mut [f32]) {
     use std::arch::x86_64::*;
     assert!(acc.len() == 8 * K && w.len() >= x.len() * 8 * K);
@@ -112,7 +114,7 @@ unsafe fn kernel_avx2<const K: usize>(x: &[f32], w: &[f32], acc: &mut [f32]) {
             let xv = _mm256_set1_ps(xj);
             let row = w.as_ptr().add(j * 8 * K);
             for (k, rk) in r.iter_mut().enumerate() {
-                *rk = _mm256_add_ps(*rk, _mm256_mul_ps(xv, _mm256_loadu_ps(row.add(8 * k))));
+                *rk = _mm256_fmadd_ps(xv, _mm256_loadu_ps(row.add(8 * k)), *rk);
             }
         }
         for (k, rk) in r.iter().enumerate() {
@@ -122,7 +124,8 @@ unsafe fn kernel_avx2<const K: usize>(x: &[f32], w: &[f32], acc: &mut [f32]) {
 }
 
 /// The same sums as [`kernel_portable`] with `K` AVX-512 registers of 16 lanes (`acc.len() ==
-/// 16 K`): each lane still adds `x[j] * w` in input order, so the bits are the other paths'.
+/// 16 K`): each lane still takes `fma(x[j], w, acc)` in input order, so the bits are the other
+/// paths'.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn kernel_avx512<const K: usize>(x: &[f32], w: &[f32], acc: &mut [f32]) {
@@ -135,7 +138,7 @@ unsafe fn kernel_avx512<const K: usize>(x: &[f32], w: &[f32], acc: &mut [f32]) {
             let xv = _mm512_set1_ps(xj);
             let row = w.as_ptr().add(j * 16 * K);
             for (k, rk) in r.iter_mut().enumerate() {
-                *rk = _mm512_add_ps(*rk, _mm512_mul_ps(xv, _mm512_loadu_ps(row.add(16 * k))));
+                *rk = _mm512_fmadd_ps(xv, _mm512_loadu_ps(row.add(16 * k)), *rk);
             }
         }
         for (k, rk) in r.iter().enumerate() {
@@ -174,7 +177,7 @@ impl Simd {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 all.push(Simd::Avx512);
             }
-            if std::arch::is_x86_feature_detected!("avx2") {
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
                 all.push(Simd::Avx2);
             }
         }

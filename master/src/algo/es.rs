@@ -66,18 +66,49 @@ impl NoiseTable {
 /// with `eps_i = eps(seed_i)` from `noise`. Sums in f64 in member order, so the result is the
 /// same on every machine.
 pub fn gradient(members: &[Member], lambda: f64, noise: &NoiseTable) -> Vec<f32> {
-    let mut acc = vec![0f64; noise.dim];
-    for m in members {
-        let w = (m.utility * m.sign) as f64;
-        if w == 0.0 {
-            continue;
+    let terms: Vec<(f64, &[f32])> =
+        members.iter().map(|m| ((m.utility * m.sign) as f64, noise.get(m.seed))).filter(|&(w, _)| w != 0.0).collect();
+    let scale = 1.0 / (members.len() as f64 * lambda);
+    let mut g = vec![0f32; noise.dim];
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2.
+        unsafe { weighted_sum_avx2(&terms, scale, &mut g) };
+        return g;
+    }
+    weighted_sum(&terms, scale, &mut g);
+    g
+}
+
+/// `out = scale * sum_i w_i eps_i` over `terms = (w_i, eps_i)`, each value summed in f64 in the
+/// terms' order, a block of values at a time (every `eps_i` read once, the sums held in
+/// registers). Written once, compiled for the baseline vector unit and for AVX2
+/// ([`weighted_sum_avx2`]): the same operations in the same order, so the same bits.
+#[inline(always)]
+fn weighted_sum(terms: &[(f64, &[f32])], scale: f64, out: &mut [f32]) {
+    const BLOCK: usize = 16;
+    for (b, block) in out.chunks_mut(BLOCK).enumerate() {
+        let start = b * BLOCK;
+        let mut acc = [0f64; BLOCK];
+        for &(w, eps) in terms {
+            for (a, &e) in acc.iter_mut().zip(&eps[start..start + block.len()]) {
+                *a += w * e as f64;
+            }
         }
-        for (a, &e) in acc.iter_mut().zip(noise.get(m.seed)) {
-            *a += w * e as f64;
+        for (o, a) in block.iter_mut().zip(acc) {
+            *o = (a * scale) as f32;
         }
     }
-    let scale = 1.0 / (members.len() as f64 * lambda);
-    acc.iter().map(|&a| (a * scale) as f32).collect()
+}
+
+/// [`weighted_sum`] in AVX2's 4-wide f64 vectors.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn weighted_sum_avx2(terms: &[(f64, &[f32])], scale: f64, out: &mut [f32]) {
+    weighted_sum(terms, scale, out)
 }
 
 /// Adam (Kingma & Ba) for gradient *ascent* on a parameter vector.
@@ -108,17 +139,42 @@ impl Adam {
         let bc1 = 1.0 - (self.beta1 as f64).powi(self.t as i32);
         let bc2 = 1.0 - (self.beta2 as f64).powi(self.t as i32);
         let step = (self.lr as f64 * bc2.sqrt() / bc1) as f32;
-        for i in 0..theta.len() {
-            self.m[i] = self.beta1 * self.m[i] + (1.0 - self.beta1) * grad[i];
-            self.v[i] = self.beta2 * self.v[i] + (1.0 - self.beta2) * grad[i] * grad[i];
-            theta[i] += step * self.m[i] / (self.v[i].sqrt() + self.epsilon);
+        let c = [self.beta1, self.beta2, step, self.epsilon];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: this CPU has AVX2.
+            return unsafe { ascent_avx2(c, theta, &mut self.m, &mut self.v, grad) };
         }
+        ascent(c, theta, &mut self.m, &mut self.v, grad)
     }
 
     /// Steps taken so far.
     pub fn steps(&self) -> u32 {
         self.t
     }
+}
+
+/// [`Adam::ascend`]'s arithmetic, elementwise (`c = [beta1, beta2, step, epsilon]`). Written once,
+/// compiled for the baseline vector unit and for AVX2 ([`ascent_avx2`]): the same operations in
+/// the same order, so the same bits.
+#[inline(always)]
+fn ascent(c: [f32; 4], theta: &mut [f32], m: &mut [f32], v: &mut [f32], grad: &[f32]) {
+    let [beta1, beta2, step, epsilon] = c;
+    for (((t, m), v), &g) in theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(grad) {
+        *m = beta1 * *m + (1.0 - beta1) * g;
+        *v = beta2 * *v + (1.0 - beta2) * g * g;
+        *t += step * *m / (v.sqrt() + epsilon);
+    }
+}
+
+/// [`ascent`] in AVX2's 8-wide vectors.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn ascent_avx2(c: [f32; 4], theta: &mut [f32], m: &mut [f32], v: &mut [f32], grad: &[f32]) {
+    ascent(c, theta, m, v, grad)
 }
 
 #[cfg(test)]
@@ -148,6 +204,60 @@ mod tests {
             // (0.5 * 1 * e3 + (-0.5) * (-1) * e3 + 0.25 * e8) / (3 * 0.02)
             let want = (e3[i] as f64 + 0.25 * e8[i] as f64) / 0.06;
             assert!((g[i] as f64 - want).abs() < 1e-5 * want.abs().max(1.0), "{i}: {} vs {want}", g[i]);
+        }
+    }
+
+    /// The blocked sum is the plain one bit for bit (f64, member order, a zero-utility member
+    /// skipped), on every vector unit, over a length that is no multiple of the block; and so is
+    /// Adam's ascent.
+    #[test]
+    fn the_vector_paths_give_the_plain_loops_bits() {
+        let dim = 1000 + 7;
+        let members: Vec<Member> = (0..7)
+            .map(|i| Member { seed: 10 + i as u64 / 2, sign: if i % 2 == 0 { 1.0 } else { -1.0 }, utility: [0.3, -0.1, 0.0, 0.45, -0.2, 0.05, -0.5][i] })
+            .collect();
+        let noise = NoiseTable::new(members.iter().map(|m| m.seed), dim);
+        let mut plain = vec![0f64; dim];
+        for m in &members {
+            let w = (m.utility * m.sign) as f64;
+            if w != 0.0 {
+                plain.iter_mut().zip(noise.get(m.seed)).for_each(|(a, &e)| *a += w * e as f64);
+            }
+        }
+        let scale = 1.0 / (members.len() as f64 * 0.03);
+        let plain: Vec<f32> = plain.iter().map(|&a| (a * scale) as f32).collect();
+        assert_eq!(gradient(&members, 0.03, &noise), plain);
+        let terms: Vec<(f64, &[f32])> = members.iter().map(|m| ((m.utility * m.sign) as f64, noise.get(m.seed))).filter(|&(w, _)| w != 0.0).collect();
+        let mut portable = vec![0f32; dim];
+        weighted_sum(&terms, scale, &mut portable);
+        assert_eq!(portable, plain);
+
+        let (mut adam, mut theta) = (Adam::new(dim, 0.01), noise.get(10).to_vec());
+        let (mut m, mut v, mut plain_theta) = (vec![0f32; dim], vec![0f32; dim], theta.clone());
+        for step in 1..=3 {
+            let g = &plain;
+            adam.ascend(&mut theta, g);
+            let bc = |b: f32| 1.0 - (b as f64).powi(step);
+            let lr = (0.01f32 as f64 * bc(0.999).sqrt() / bc(0.9)) as f32;
+            for i in 0..dim {
+                m[i] = 0.9 * m[i] + (1.0 - 0.9) * g[i];
+                v[i] = 0.999 * v[i] + (1.0 - 0.999) * g[i] * g[i];
+                plain_theta[i] += lr * m[i] / (v[i].sqrt() + 1e-8);
+            }
+        }
+        assert_eq!(theta, plain_theta);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            let mut wide = vec![0f32; dim];
+            // SAFETY: this CPU has AVX2.
+            unsafe { weighted_sum_avx2(&terms, scale, &mut wide) };
+            assert_eq!(wide, plain);
+            let (mut t1, mut t2) = (plain.clone(), plain.clone());
+            let (mut m1, mut v1, mut m2, mut v2) = (m.clone(), v.clone(), m.clone(), v.clone());
+            ascent([0.9, 0.999, 0.003, 1e-8], &mut t1, &mut m1, &mut v1, noise.get(11));
+            // SAFETY: as above.
+            unsafe { ascent_avx2([0.9, 0.999, 0.003, 1e-8], &mut t2, &mut m2, &mut v2, noise.get(11)) };
+            assert_eq!((t1, m1, v1), (t2, m2, v2));
         }
     }
 

@@ -5,15 +5,17 @@
 //! Each network lives in one flat parameter tensor, and layers are views into it:
 //! - the actor's flat tensor *is* proto's layout (`fc1, fc2, mean, log_std`, `nn.Linear` order),
 //!   so an individual is `actor[..individual_len]` with no copying tricks;
-//! - the twin critics share one flat tensor (`[2, in, out]` weights, `[2, 1, out]` biases), each
-//!   critic a view of its own ([`Critic`]), and the Polyak update is one `lerp_` over it;
+//! - the twin critics share one flat tensor, critic 0's layers then critic 1's, each critic a
+//!   block of views of its own ([`Critic`]), so that each critic's Adam step and Polyak update is
+//!   one range of it (checkpoints keep the fused order: see [`critic_segments`]);
 //! - the gradients are written by hand, layer by layer, into a flat gradient tensor per network
 //!   (views per weight and bias, like the parameters), for one Adam step over the flat vector:
 //!   no autograd graph, no gradient concatenation, and only the products the chain rule needs
 //!   (the actor loss takes `dQ/da` through the critics, not their weight gradients);
 //! - on the CPU, torch runs single-threaded and the update splits into halves that run on two
-//!   threads ([`join`]): the two critics, two products of the actor's backward, the two halves
-//!   of each Adam step.
+//!   threads ([`join`]): the actor on `s` and `s'`, the two target critics, each critic's fit,
+//!   step and forward at the actor's sample, each critic's `dQ/da`, two products of the actor's
+//!   backward, the two halves of the actor's Adam step.
 
 use std::sync::mpsc;
 
@@ -64,15 +66,47 @@ pub struct UpdateStats {
     pub direction: f64,
 }
 
-/// Shapes of the fused twin critic: per layer `(inputs, outputs)`.
+/// Shapes of each critic of the twin pair: per layer `(inputs, outputs)`.
 fn critic_layers(layout: &PolicyLayout) -> [(usize, usize); 3] {
     let i = layout.obs_dim + layout.act_dim;
     [(i, layout.hidden[0]), (layout.hidden[0], layout.hidden[1]), (layout.hidden[1], 1)]
 }
 
-/// Flat length of the fused twin critic (both critics, weights and biases).
+/// Flat length of one critic (weights and biases).
+fn one_critic_len(layout: &PolicyLayout) -> usize {
+    critic_layers(layout).iter().map(|&(i, o)| i * o + o).sum()
+}
+
+/// Flat length of the twin critic (both critics).
 fn critic_len(layout: &PolicyLayout) -> usize {
-    critic_layers(layout).iter().map(|&(i, o)| 2 * (i * o + o)).sum()
+    2 * one_critic_len(layout)
+}
+
+/// The twin critic's values in two orders: the fused order of checkpoints and of the initial
+/// draws (per layer both critics' weights `[2, in, out]`, then both biases `[2, 1, out]`), and
+/// the learner's blocks (critic 0's weights and biases layer by layer, then critic 1's). As
+/// segments `(fused offset, block offset, length)`.
+fn critic_segments(layout: &PolicyLayout) -> Vec<(usize, usize, usize)> {
+    let per_critic = one_critic_len(layout);
+    let (mut fused, mut block, mut segments) = (0, 0, Vec::new());
+    for (i, o) in critic_layers(layout) {
+        for len in [i * o, o] {
+            segments.extend((0..2).map(|j| (fused + j * len, j * per_critic + block, len)));
+            fused += 2 * len;
+            block += len;
+        }
+    }
+    segments
+}
+
+/// `values` of the twin critic reordered, fused to blocks (`to_blocks`) or blocks to fused.
+fn reorder_critic(layout: &PolicyLayout, values: &[f32], to_blocks: bool) -> Vec<f32> {
+    let mut out = vec![0f32; values.len()];
+    for (fused, block, len) in critic_segments(layout) {
+        let (from, to) = if to_blocks { (fused, block) } else { (block, fused) };
+        out[to..to + len].copy_from_slice(&values[from..from + len]);
+    }
+    out
 }
 
 /// PyTorch's default `nn.Linear` init, `U(-1/sqrt(in), 1/sqrt(in))` for weights and biases, drawn
@@ -146,7 +180,47 @@ struct Squashed {
 impl Squashed {
     /// `a = tanh(mean + std * eps)` with `log_std` clamped to `[LOG_STD_MIN, LOG_STD_MAX]`, and
     /// `log pi(a|s)` by the change of variables `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`.
+    /// On the CPU outside autograd in one pass over `[B, |A|]` ([`Squashed::new_cpu`]), else in
+    /// torch operations.
     fn new(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Self {
+        if on_cpu(&[mean, log_std, eps]) { Self::new_cpu(mean, log_std, eps) } else { Self::new_torch(mean, log_std, eps) }
+    }
+
+    /// [`Squashed::new`] in one pass: at this size (`[256, 6]`) the twenty torch operations cost
+    /// their dispatch, not their arithmetic. `log(1 - tanh(u)^2) = 2 (log 2 - |u| - log(1 +
+    /// e^{-2|u|}))` and `tanh(u) = sign(u) (1 - e^{-2|u|}) / (1 + e^{-2|u|})`, from `expm1` so that
+    /// a small `|u|` keeps its precision.
+    fn new_cpu(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Self {
+        let (rows, dims) = mean.size2().expect("a [B, |A|] mean");
+        let [a, noise, inside] = [(); 3].map(|_| Tensor::empty([rows, dims], (Kind::Float, Device::Cpu)));
+        let logp = Tensor::empty([rows], (Kind::Float, Device::Cpu));
+        let (n, dims) = ((rows * dims) as usize, dims as usize);
+        // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`) of this thread; the outputs
+        // are new, and the inputs are only read.
+        let (m, ls, e, out_a, out_noise, out_inside, out_logp) = unsafe {
+            (&*cpu_f32(mean, 0, n), &*cpu_f32(log_std, 0, n), &*cpu_f32(eps, 0, n), cpu_f32(&a, 0, n), cpu_f32(&noise, 0, n), cpu_f32(&inside, 0, n), cpu_f32(&logp, 0, rows as usize))
+        };
+        let (ln_2, half_ln_2pi) = (std::f32::consts::LN_2, 0.5 * (2.0 * std::f32::consts::PI).ln());
+        for (r, logp) in out_logp.iter_mut().enumerate() {
+            let mut sum = 0f32;
+            for k in r * dims..(r + 1) * dims {
+                let l = ls[k].clamp(LOG_STD_MIN, LOG_STD_MAX);
+                let z = l.exp() * e[k];
+                let u = m[k] + z;
+                let em = (-2.0 * u.abs()).exp_m1();
+                out_a[k] = (-em / (2.0 + em)).copysign(u);
+                let log_det = 2.0 * (ln_2 - u.abs() - (2.0 + em).ln());
+                sum += -0.5 * e[k] * e[k] - l - half_ln_2pi - log_det;
+                out_noise[k] = z;
+                out_inside[k] = (l == ls[k]) as u8 as f32;
+            }
+            *logp = sum;
+        }
+        Squashed { a, logp, noise, inside }
+    }
+
+    /// [`Squashed::new`] in torch operations (any device, autograd too).
+    fn new_torch(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Self {
         let clamped = log_std.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
         let noise = clamped.exp() * eps;
         let u = mean + &noise;
@@ -155,10 +229,77 @@ impl Squashed {
         let log_det = ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0;
         Squashed { a: u.tanh(), logp: gauss - log_det, noise, inside: clamped.eq_tensor(log_std).to_kind(Kind::Float) }
     }
+
+    /// The actor loss's gradient at the sample's pre-squash `u` and raw `log_std`, from `dL/da
+    /// = da0 + da1` (through each critic): `dL/du = dL/da (1 - a^2) + c 2a` with `c = alpha / B`
+    /// (`d log pi/du = 2 tanh(u)`: the Gaussian term does not depend on `u` given `eps`), `dL/dmean
+    /// = dL/du`, and `dL/dlog_std = (dL/du std eps - c)` where the clamp passes. On the CPU in one
+    /// pass, else in torch operations.
+    fn backward(&self, da0: &Tensor, da1: &Tensor, c: f64) -> (Tensor, Tensor) {
+        if !on_cpu(&[da0, da1, &self.a]) {
+            let du = (da0 + da1) * (1.0 - self.a.square()) + &self.a * (2.0 * c);
+            let dlog_std = (&du * &self.noise - c) * &self.inside;
+            return (du, dlog_std);
+        }
+        let n = self.a.numel();
+        let [du, dlog_std] = [(); 2].map(|_| self.a.empty_like());
+        let c = c as f32;
+        // SAFETY: contiguous f32 CPU tensors of this thread; the outputs are new, the inputs read.
+        let (d0, d1, a, noise, inside, out_du, out_dlog_std) = unsafe {
+            (&*cpu_f32(da0, 0, n), &*cpu_f32(da1, 0, n), &*cpu_f32(&self.a, 0, n), &*cpu_f32(&self.noise, 0, n), &*cpu_f32(&self.inside, 0, n), cpu_f32(&du, 0, n), cpu_f32(&dlog_std, 0, n))
+        };
+        for k in 0..n {
+            let du = (d0[k] + d1[k]) * (1.0 - a[k] * a[k]) + a[k] * (2.0 * c);
+            out_du[k] = du;
+            out_dlog_std[k] = (du * noise[k] - c) * inside[k];
+        }
+        (du, dlog_std)
+    }
+}
+
+/// The actor loss's SAC part `E[alpha log pi(a|s) - min_j Q_j(s, a)]` at the critics' values
+/// `q0, q1` and the sample's `logp` (`[B]` each), with `E[log pi]` and `dL/dQ_j`: `-1/B` on the
+/// critic that is the minimum (the first on a tie), 0 on the other.
+struct ClippedQ {
+    loss: f64,
+    logp_mean: f64,
+    dq: [Tensor; 2],
+}
+
+impl ClippedQ {
+    /// On the CPU outside autograd in one pass over the batch, else in torch operations.
+    fn new(q0: &Tensor, q1: &Tensor, logp: &Tensor, alpha: f64) -> Self {
+        let rows = q0.size()[0];
+        if !on_cpu(&[q0, q1, logp]) {
+            let first = q0.le_tensor(q1);
+            return ClippedQ {
+                loss: (logp * alpha - q0.minimum(q1)).mean(Kind::Float).double_value(&[]),
+                logp_mean: logp.mean(Kind::Float).double_value(&[]),
+                dq: [first.to_kind(Kind::Float) * (-1.0 / rows as f64), first.logical_not().to_kind(Kind::Float) * (-1.0 / rows as f64)],
+            };
+        }
+        let dq = [(); 2].map(|_| q0.empty_like());
+        let (n, step) = (rows as usize, (-1.0 / rows as f64) as f32);
+        // SAFETY: contiguous f32 CPU tensors of this thread; the outputs are new, the inputs read.
+        let (q0, q1, logp, dq0, dq1) = unsafe { (&*cpu_f32(q0, 0, n), &*cpu_f32(q1, 0, n), &*cpu_f32(logp, 0, n), cpu_f32(&dq[0], 0, n), cpu_f32(&dq[1], 0, n)) };
+        let (mut loss, mut logp_sum) = (0f64, 0f64);
+        for b in 0..n {
+            let first = q0[b] <= q1[b];
+            loss += alpha * logp[b] as f64 - q0[b].min(q1[b]) as f64;
+            logp_sum += logp[b] as f64;
+            (dq0[b], dq1[b]) = if first { (step, 0.0) } else { (0.0, step) };
+        }
+        ClippedQ { loss: loss / n as f64, logp_mean: logp_sum / n as f64, dq }
+    }
+}
+
+/// Whether `tensors` are CPU tensors outside autograd (for the one-pass CPU loops).
+fn on_cpu(tensors: &[&Tensor]) -> bool {
+    tensors.iter().all(|t| t.device() == Device::Cpu && !t.requires_grad())
 }
 
 /// One critic of the twin pair: its weights `[in, out]` and biases `[1, out]` per layer (views of
-/// critic `j` in the fused `[2, ...]` parameters) and, for the trained pair, the views of their
+/// critic `j`'s block of the twin parameters) and, for the trained pair, the views of their
 /// gradients. Owned handles, so that a thread of its own can run it.
 struct Critic {
     p: Vec<Tensor>,
@@ -172,9 +313,10 @@ struct CriticPass {
 }
 
 impl Critic {
-    /// Critic `j` of the fused views `p` and gradient views `g` (empty for the target).
-    fn new(p: &[Tensor], g: &[Tensor], j: i64) -> Self {
-        Critic { p: p.iter().map(|t| t.get(j)).collect(), g: g.iter().map(|t| t.get(j)).collect() }
+    /// Critic `j` of the twin views `p` and gradient views `g` (empty for the target).
+    fn new(p: &[Tensor], g: &[Tensor], j: usize) -> Self {
+        let views = |t: &[Tensor]| if t.is_empty() { Vec::new() } else { handles(&t[6 * j..6 * j + 6]) };
+        Critic { p: views(p), g: views(g) }
     }
 
     /// Another handle on the same tensors, for another thread.
@@ -224,6 +366,20 @@ impl Critic {
         let (dz1, _) = self.hidden_grads(pass, dq);
         let w1 = &self.p[0];
         dz1.mm(&w1.narrow(0, obs_dim, w1.size()[0] - obs_dim).tr())
+    }
+}
+
+/// What one critic's optimizer step writes: views of its block of the twin critic's parameters,
+/// Adam moments and gradient (in [`AdamStep::apply`]'s order), and of the target's same block.
+struct CriticBlock {
+    adam: [Tensor; 4],
+    target: Tensor,
+}
+
+impl CriticBlock {
+    /// Another handle on the same tensors, for another thread.
+    fn handle(&self) -> Self {
+        CriticBlock { adam: self.adam.each_ref().map(Tensor::shallow_clone), target: self.target.shallow_clone() }
     }
 }
 
@@ -304,6 +460,23 @@ fn relu_backward(dh: &Tensor, h: &Tensor) -> Tensor {
     h.threshold_backward(dh, 0.0)
 }
 
+/// `D(phi_RL, phi_best)` of the actor's individual part `phi_RL`: Eq. 7 (`kappa ||phi_RL -
+/// phi_best||_1`) or Eq. 8 (`kappa ||phi_RL - phi_best||_2`), `phi_best` a constant; and its
+/// gradient in `phi_RL`, Eq. 11 (`kappa sign(diff)`) or Eq. 12 (`kappa diff / ||diff||`, 0 at
+/// `diff = 0`).
+fn direction_and_gradient(individual: &Tensor, best: &Tensor, direction: Direction, kappa: f64) -> (f64, Tensor) {
+    let diff = individual - best;
+    match direction {
+        Direction::L1 => (kappa * diff.abs().sum(Kind::Float).double_value(&[]), diff.sign() * kappa),
+        Direction::L2 => {
+            let norm = diff.norm().double_value(&[]);
+            let gradient = if norm > 0.0 { diff * (kappa / norm) } else { diff.zeros_like() };
+            (kappa * norm, gradient)
+        }
+        Direction::None => (0.0, diff.zeros_like()),
+    }
+}
+
 /// The SAC learner. The update's gradients are written out by hand (no autograd): each backward
 /// pass is the chain rule of its loss through the networks' layers, checked against autograd in
 /// this module's tests.
@@ -313,13 +486,15 @@ pub struct Sac {
     params: SacParams,
     /// Actor parameters, proto layout.
     actor: Params,
-    /// Fused twin critic parameters.
+    /// Twin critic parameters: critic 0's block, then critic 1's.
     critic: Params,
     /// Target critic (its gradient is never used).
     target: Params,
     /// The two critics and the two target critics, each on its own (views of the above).
     critics: [Critic; 2],
     targets: [Critic; 2],
+    /// What each critic's step writes (views of the critic's, its optimizer's and the target's blocks).
+    blocks: [CriticBlock; 2],
     log_alpha: Params,
     actor_opt: FlatAdam,
     critic_opt: FlatAdam,
@@ -357,16 +532,21 @@ impl Sac {
         }
         let actor_shapes: Vec<Vec<i64>> =
             layout.tensors(true).into_iter().map(|(_, shape, _)| shape.iter().map(|&d| d as i64).collect()).collect();
-        let critic_shapes: Vec<Vec<i64>> = critic_layers(&layout)
-            .iter()
-            .flat_map(|&(i, o)| [vec![2, i as i64, o as i64], vec![2, 1, o as i64]])
-            .collect();
+        let critic0 = reorder_critic(&layout, &critic0, true);
+        let critic_shapes: Vec<Vec<i64>> =
+            [0, 1].iter().flat_map(|_| critic_layers(&layout)).flat_map(|(i, o)| [vec![i as i64, o as i64], vec![1, o as i64]]).collect();
         let actor = Params::new(&actor0, &actor_shapes, device);
         let critic = Params::new(&critic0, &critic_shapes, device);
         let target = Params::new(&critic0, &critic_shapes, device);
         let log_alpha = Params::new(&[0.0], &[vec![1]], device);
         let critics = [0, 1].map(|j| Critic::new(&critic.views, &critic.grads, j));
         let targets = [0, 1].map(|j| Critic::new(&target.views, &[], j));
+        let critic_opt = FlatAdam::new(&critic.flat, params.lr);
+        let len = one_critic_len(&layout) as i64;
+        let blocks = [0, 1].map(|j| {
+            let view = |t: &Tensor| t.narrow(0, j * len, len);
+            CriticBlock { adam: [&critic.flat, &critic_opt.m, &critic_opt.v, &critic.grad].map(view), target: view(&target.flat) }
+        });
         // On the CPU the update splits its work into two halves of its own (see `lane`); torch
         // splitting each small product over threads as well would only add synchronisation.
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -374,7 +554,6 @@ impl Sac {
             tch::set_num_threads(1);
         }
         let actor_opt = FlatAdam::new(&actor.flat, params.lr);
-        let critic_opt = FlatAdam::new(&critic.flat, params.lr);
         let alpha_opt = FlatAdam::new(&log_alpha.flat, params.lr);
         Ok(Sac {
             layout,
@@ -385,6 +564,7 @@ impl Sac {
             target,
             critics,
             targets,
+            blocks,
             log_alpha,
             actor_opt,
             critic_opt,
@@ -462,10 +642,11 @@ impl Sac {
                 Squashed::new(&p.mean, &p.log_std, &eps_next)
             },
         );
-        let critic_loss = self.critic_gradient(batch, alpha, &next);
-        self.critic_opt.step(&self.critic.flat, &self.critic.grad, self.lane.as_ref());
+        let y = self.target_value(batch, alpha, &next);
+        let step = self.critic_opt.next_step();
+        let (critic_loss, at_pi) = self.critic_step(batch, &y, &now.1.a, step);
 
-        let actor = self.actor_gradient(batch, alpha, &now.0, &now.1, best);
+        let actor = self.actor_gradient(batch, alpha, &now.0, &now.1, at_pi, best);
         self.actor_opt.step(&self.actor.flat, &self.actor.grad, self.lane.as_ref());
 
         // Temperature: minimise -log_alpha (log pi + target entropy), whose gradient in
@@ -474,59 +655,61 @@ impl Sac {
         let alpha_grad = -(actor.logp_mean + self.target_entropy);
         let _ = self.log_alpha.grad.fill_(alpha_grad);
         self.alpha_opt.step(&self.log_alpha.flat, &self.log_alpha.grad, None);
-
-        let _ = self.target.flat.lerp_(&self.critic.flat, self.params.tau);
         self.updates += 1;
         UpdateStats { critic_loss, actor_loss: actor.loss, alpha_loss: log_alpha * alpha_grad, alpha: self.alpha(), direction: actor.direction }
     }
 
-    /// The critic loss `1/2 sum_j E[(Q_j(s, a) - y)^2]`, `y = r + gamma (1 - terminated)
-    /// (min_j Q'_j(s', a') - alpha log pi(a'|s'))` with `next` the actor's sample at `s'`, and its
-    /// gradient in the critics' parameters, written into `critic.grad`; one critic per lane.
-    fn critic_gradient(&self, batch: &Batch, alpha: f64, next: &Squashed) -> f64 {
+    /// The critics' target `y = r + gamma (1 - terminated) (min_j Q'_j(s', a') - alpha log
+    /// pi(a'|s'))` with `next` the actor's sample at `s'`; one target critic per lane.
+    fn target_value(&self, batch: &Batch, alpha: f64, next: &Squashed) -> Tensor {
         let x = Tensor::cat(&[&batch.next_obs, &next.a], 1);
         let (target, xc) = (self.targets[1].handle(), x.shallow_clone());
         let (q0, q1) = join(self.lane.as_ref(), || self.targets[0].forward(&x).0, move || target.forward(&xc).0);
-        let y: Tensor = &batch.reward + (1.0 - &batch.terminated) * self.params.gamma * (q0.minimum(&q1) - &next.logp * alpha);
+        &batch.reward + (1.0 - &batch.terminated) * self.params.gamma * (q0.minimum(&q1) - &next.logp * alpha)
+    }
 
-        let x = Tensor::cat(&[&batch.obs, &batch.act], 1);
-        let (critic, xc, yc) = (self.critics[1].handle(), x.shallow_clone(), y.shallow_clone());
-        let (l0, l1) = join(self.lane.as_ref(), || self.critics[0].fit(&x, &y), move || critic.fit(&xc, &yc));
-        l0 + l1
+    /// The critics' step, one critic per lane: critic `j`'s half of the critic loss `1/2 sum_j
+    /// E[(Q_j(s, a) - y)^2]` and its gradient (into `critic.grad`), its Adam step `step`, the
+    /// Polyak update of its target `Q'_j <- (1 - tau) Q'_j + tau Q_j`, and then its forward at
+    /// `(s, a_pi)` for the actor's loss (which SAC takes through the stepped critics). Returns
+    /// the critic loss and both forwards.
+    fn critic_step(&self, batch: &Batch, y: &Tensor, a_pi: &Tensor, step: AdamStep) -> (f64, [(Tensor, CriticPass); 2]) {
+        let (x, x_pi) = (Tensor::cat(&[&batch.obs, &batch.act], 1), Tensor::cat(&[&batch.obs, a_pi], 1));
+        let tau = self.params.tau;
+        let half = move |critic: &Critic, block: &CriticBlock, x: &Tensor, y: &Tensor, x_pi: &Tensor| {
+            let loss = critic.fit(x, y);
+            // SAFETY: this critic's block is touched by this lane alone (the other lane steps the
+            // other critic's block), and nothing else reads these values until the join.
+            unsafe { step.apply(&block.adam, Some((&block.target, tau))) };
+            (loss, critic.forward(x_pi))
+        };
+        let (critic, block, xc, yc, x_pic) = (self.critics[1].handle(), self.blocks[1].handle(), x.shallow_clone(), y.shallow_clone(), x_pi.shallow_clone());
+        let ((l0, f0), (l1, f1)) =
+            join(self.lane.as_ref(), || half(&self.critics[0], &self.blocks[0], &x, y, &x_pi), move || half(&critic, &block, &xc, &yc, &x_pic));
+        (l0 + l1, [f0, f1])
     }
 
     /// The actor loss `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` with the
-    /// actor's pass `pass` on `s` and its sample `s`, and its gradient in the actor's parameters,
-    /// written into `actor.grad`. The critics are constants here: only `dQ/da` is taken through
-    /// them, one critic per lane.
-    fn actor_gradient(&self, batch: &Batch, alpha: f64, pass: &ActorPass, s: &Squashed, best: Option<&Tensor>) -> ActorStep {
+    /// actor's pass `pass` on `s`, its sample `s` and the critics' forwards at it `at_pi`, and its
+    /// gradient in the actor's parameters, written into `actor.grad`. The critics are constants
+    /// here: only `dQ/da` is taken through them, one critic per lane.
+    fn actor_gradient(&self, batch: &Batch, alpha: f64, pass: &ActorPass, s: &Squashed, at_pi: [(Tensor, CriticPass); 2], best: Option<&Tensor>) -> ActorStep {
         let (pa, ga) = (&self.actor.views, &self.actor.grads);
-        let x = Tensor::cat(&[&batch.obs, &s.a], 1);
-        let (critic, xc) = (self.critics[1].handle(), x.shallow_clone());
-        let ((q0, p0), (q1, p1)) = join(self.lane.as_ref(), || self.critics[0].forward(&x), move || critic.forward(&xc));
+        let [(q0, p0), (q1, p1)] = at_pi;
         let rows = q0.size()[0] as f64;
-        let mut loss = (&s.logp * alpha - q0.minimum(&q1)).mean(Kind::Float).double_value(&[]);
-        // dL/dQ_j = -1/B on the critic that is the minimum (the first on a tie), 0 on the other.
-        let first = q0.le_tensor(&q1);
-        let dq0 = first.to_kind(Kind::Float) * (-1.0 / rows);
-        let dq1 = first.logical_not().to_kind(Kind::Float) * (-1.0 / rows);
+        let ClippedQ { mut loss, logp_mean, dq: [dq0, dq1] } = ClippedQ::new(&q0, &q1, &s.logp, alpha);
         let (critic, obs_dim) = (self.critics[1].handle(), self.layout.obs_dim as i64);
         let (da0, da1) =
             join(self.lane.as_ref(), || self.critics[0].action_gradient(&p0, &dq0, obs_dim), move || critic.action_gradient(&p1, &dq1, obs_dim));
-        // dL/du = dL/da (1 - a^2) + (alpha / B) d log pi/du, with d log pi/du = 2 tanh(u) = 2a
-        // (the Gaussian term does not depend on u given eps); dL/dmean = dL/du, and
-        // dL/dlog_std = (dL/du std eps - alpha / B) where the clamp passes.
-        let du = (da0 + da1) * (1.0 - s.a.square()) + &s.a * (2.0 * alpha / rows);
-        let dlog_std = (&du * &s.noise - alpha / rows) * &s.inside;
-        // The heads, then the trunk: dW = dz^T x, db = sum over the batch, dx = dz W.
-        let _ = du.tr().mm_out(&ga[4], &pass.h2);
-        let _ = du.sum_intlist_out(&ga[5], 0, false, Kind::Float);
-        let _ = dlog_std.tr().mm_out(&ga[6], &pass.h2);
-        let _ = dlog_std.sum_intlist_out(&ga[7], 0, false, Kind::Float);
+        let (du, dlog_std) = s.backward(&da0, &da1, alpha / rows);
+        // The trunk's gradient at fc2's output, dx = dz W through both heads.
         let dz2 = relu_backward(&dlog_std.mm(&pa[6]).addmm(&du, &pa[4]), &pass.h2);
-        // fc2's weight gradient on one lane, the gradient down to fc1 and its weights on the other.
-        let (g, dz, h1) = (handles(&ga[2..4]), dz2.shallow_clone(), pass.h1.shallow_clone());
-        join(
+        // The heads' and fc2's weight gradients (dW = dz^T x, db = the batch sum of dz) and the
+        // direction term (Eq. 7-12) on one lane, the gradient down to fc1 and its weights on the
+        // other.
+        let (g, dz, h1, h2) = (handles(&ga[2..8]), dz2.shallow_clone(), pass.h1.shallow_clone(), pass.h2.shallow_clone());
+        let (individual, best, params) = (self.actor.flat.narrow(0, 0, self.layout.individual_len() as i64), best.map(Tensor::shallow_clone), self.params);
+        let ((), direction) = join(
             self.lane.as_ref(),
             || {
                 let dz1 = relu_backward(&dz2.mm(&pa[2]), &pass.h1);
@@ -534,47 +717,36 @@ impl Sac {
                 let _ = dz1.sum_intlist_out(&ga[1], 0, false, Kind::Float);
             },
             move || {
-                let _ = dz.tr().mm_out(&g[0], &h1);
-                let _ = dz.sum_intlist_out(&g[1], 0, false, Kind::Float);
+                for (k, (dz, x)) in [(&dz, &h1), (&du, &h2), (&dlog_std, &h2)].into_iter().enumerate() {
+                    let _ = dz.tr().mm_out(&g[2 * k], x);
+                    let _ = dz.sum_intlist_out(&g[2 * k + 1], 0, false, Kind::Float);
+                }
+                best.map(|best| direction_and_gradient(&individual, &best, params.direction, params.kappa))
             },
         );
-        let mut direction = 0.0;
-        if let Some(best) = best {
-            let (d, gradient) = self.direction_and_gradient(best);
-            direction = d;
+        let mut direction_term = 0.0;
+        if let Some((d, gradient)) = direction {
+            direction_term = d;
             loss += d;
             let _ = self.actor.grad.narrow(0, 0, gradient.numel() as i64).g_add_(&gradient);
         }
-        ActorStep { loss, logp_mean: s.logp.mean(Kind::Float).double_value(&[]), direction }
+        ActorStep { loss, logp_mean, direction: direction_term }
     }
 
-    /// `D(phi_RL, phi_best)` over the actor's individual part: Eq. 7 (`kappa ||phi_RL -
-    /// phi_best||_1`) or Eq. 8 (`kappa ||phi_RL - phi_best||_2`), `phi_best` a constant; and its
-    /// gradient in `phi_RL`, Eq. 11 (`kappa sign(diff)`) or Eq. 12 (`kappa diff / ||diff||`, 0 at
-    /// `diff = 0`).
-    fn direction_and_gradient(&self, best: &Tensor) -> (f64, Tensor) {
-        let diff = self.actor.flat.narrow(0, 0, self.layout.individual_len() as i64) - best;
-        let kappa = self.params.kappa;
-        match self.params.direction {
-            Direction::L1 => (kappa * diff.abs().sum(Kind::Float).double_value(&[]), diff.sign() * kappa),
-            Direction::L2 => {
-                let norm = diff.norm().double_value(&[]);
-                let gradient = if norm > 0.0 { diff * (kappa / norm) } else { diff.zeros_like() };
-                (kappa * norm, gradient)
-            }
-            Direction::None => (0.0, diff.zeros_like()),
-        }
+    /// [`direction_and_gradient`] of this actor's individual part.
+    fn direction_with_gradient(&self, best: &Tensor) -> (f64, Tensor) {
+        direction_and_gradient(&self.actor.flat.narrow(0, 0, self.layout.individual_len() as i64), best, self.params.direction, self.params.kappa)
     }
 
     /// `D(phi_RL, phi_best)` of Eq. 7/8 (0 when the direction term is off).
     pub fn direction_term(&self, best: &Tensor) -> f64 {
-        self.direction_and_gradient(best).0
+        self.direction_with_gradient(best).0
     }
 
     /// The gradient of the direction term with respect to the whole actor (Eq. 11/12; zero on
     /// the log-std head, which is not part of an individual).
     pub fn direction_gradient(&self, best: &Tensor) -> Vec<f32> {
-        let mut g = to_vec(&self.direction_and_gradient(best).1);
+        let mut g = to_vec(&self.direction_with_gradient(best).1);
         g.resize(self.layout.actor_len(), 0.0);
         g
     }
@@ -584,15 +756,20 @@ impl Sac {
     pub fn state(&self) -> SacState {
         SacState {
             actor: to_vec(&self.actor.flat),
-            critic: to_vec(&self.critic.flat),
-            target: to_vec(&self.target.flat),
+            critic: self.fused(&self.critic.flat),
+            target: self.fused(&self.target.flat),
             log_alpha: to_vec(&self.log_alpha.flat)[0],
             actor_opt: self.actor_opt.state(),
-            critic_opt: self.critic_opt.state(),
+            critic_opt: AdamState { m: self.fused(&self.critic_opt.m), v: self.fused(&self.critic_opt.v), t: self.critic_opt.t },
             alpha_opt: self.alpha_opt.state(),
             rng: self.rng.clone(),
             updates: self.updates,
         }
+    }
+
+    /// A twin-critic tensor's values in the fused order of checkpoints.
+    fn fused(&self, t: &Tensor) -> Vec<f32> {
+        reorder_critic(&self.layout, &to_vec(t), false)
     }
 
     /// Restores a [`Sac::state`] into a learner of the same layout.
@@ -606,11 +783,14 @@ impl Sac {
         check("target critic", s.target.len(), critic_len(&self.layout))?;
         let dev = self.device;
         self.actor.flat.copy_(&Tensor::from_slice(&s.actor).to_device(dev));
-        self.critic.flat.copy_(&Tensor::from_slice(&s.critic).to_device(dev));
-        self.target.flat.copy_(&Tensor::from_slice(&s.target).to_device(dev));
+        let blocks = |fused: &[f32]| Tensor::from_slice(&reorder_critic(&self.layout, fused, true)).to_device(dev);
+        self.critic.flat.copy_(&blocks(&s.critic));
+        self.target.flat.copy_(&blocks(&s.target));
         self.log_alpha.flat.copy_(&Tensor::from_slice(&[s.log_alpha]).to_device(dev));
         self.actor_opt.restore(&s.actor_opt, dev)?;
-        self.critic_opt.restore(&s.critic_opt, dev)?;
+        let n = critic_len(&self.layout);
+        anyhow::ensure!(s.critic_opt.m.len() == n && s.critic_opt.v.len() == n, "checkpoint's critic optimizer state has {} values, the network {n}", s.critic_opt.m.len());
+        self.critic_opt.restore(&AdamState { m: reorder_critic(&self.layout, &s.critic_opt.m, true), v: reorder_critic(&self.layout, &s.critic_opt.v, true), t: s.critic_opt.t }, dev)?;
         self.alpha_opt.restore(&s.alpha_opt, dev)?;
         self.rng = s.rng.clone();
         self.updates = s.updates;
@@ -775,57 +955,28 @@ impl FlatAdam {
         FlatAdam { lr, m: param.detach().zeros_like(), v: param.detach().zeros_like(), t: 0 }
     }
 
-    /// Bias corrections of step `t` (after counting it): `(lr / (1 - b1^t), sqrt(1 - b2^t))`.
-    fn next_step(&mut self) -> (f64, f64) {
+    /// Counts a step and returns it: its bias corrections.
+    fn next_step(&mut self) -> AdamStep {
         self.t += 1;
         let bc1 = 1.0 - Self::BETA1.powi(self.t as i32);
         let bc2 = 1.0 - Self::BETA2.powi(self.t as i32);
-        (self.lr / bc1, bc2.sqrt())
+        AdamStep { step: self.lr / bc1, sqrt_bc2: bc2.sqrt() }
     }
 
-    /// One Adam step with the flat gradient `g`: `m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2;
-    /// p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`. On the CPU in one pass over
-    /// parameters, moments and gradient, its two halves on two threads with a `lane`; elsewhere in torch
-    /// operations.
+    /// One Adam step of the whole of `param` with the flat gradient `g`; on the CPU with a
+    /// `lane`, its two halves on two threads.
     fn step(&mut self, param: &Tensor, g: &Tensor, lane: Option<&Lane>) {
-        if param.device() == Device::Cpu { self.step_cpu(param, g, lane) } else { self.step_torch(param, g) }
-    }
-
-    /// [`FlatAdam::step`] in torch operations (any device).
-    fn step_torch(&mut self, param: &Tensor, g: &Tensor) {
-        let (step, sqrt_bc2) = self.next_step();
-        // In place, two temporaries: m, v as lerps towards g, g^2; then
-        // p += m / d with d = -(sqrt(v) / sqrt(bc2) + eps) / step.
-        let _ = self.m.lerp_(g, 1.0 - Self::BETA1);
-        let _ = self.v.lerp_(&g.square(), 1.0 - Self::BETA2);
-        let mut d = self.v.sqrt();
-        let _ = d.g_div_scalar_(sqrt_bc2).g_add_scalar_(Self::EPS).g_mul_scalar_(-1.0 / step);
-        let _ = param.shallow_clone().addcdiv_(&self.m, &d);
-    }
-
-    /// [`FlatAdam::step`] on the CPU in one pass, instead of eight passes of torch operations:
-    /// the same formula in f32, elementwise, so splitting it between lanes changes no bit.
-    fn step_cpu(&mut self, param: &Tensor, g: &Tensor, lane: Option<&Lane>) {
-        let (step, sqrt_bc2) = self.next_step();
-        let (b1, b2) = ((1.0 - Self::BETA1) as f32, (1.0 - Self::BETA2) as f32);
-        let (step, inv_sqrt_bc2, eps) = (step as f32, (1.0 / sqrt_bc2) as f32, Self::EPS as f32);
-        let n = param.numel();
-        assert!(g.numel() == n && self.m.numel() == n && self.v.numel() == n, "a gradient and moments of the parameters' size");
-        // Values [start, end) of parameters, moments and gradient: distinct tensors of their own
-        // storage, and the two halves touch disjoint ranges of them.
-        let tensors = [param, &self.m, &self.v, g].map(Tensor::shallow_clone);
-        let adam = move |[p, m, v, g]: [Tensor; 4], start: usize, end: usize| {
-            // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`) of `n` values; this call
-            // is the only one touching [start, end) of any of them, and it only reads `g`.
-            let (p, m, v, g) = unsafe { (cpu_f32(&p, start, end), cpu_f32(&m, start, end), cpu_f32(&v, start, end), &*cpu_f32(&g, start, end)) };
-            for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
-                *m += b1 * (g - *m);
-                *v += b2 * (g * g - *v);
-                *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
-            }
+        let step = self.next_step();
+        let n = param.numel() as i64;
+        let part = |start: i64, len: i64| [param, &self.m, &self.v, g].map(|t| t.narrow(0, start, len));
+        let Some(lane) = lane else {
+            // SAFETY: nothing else touches these tensors while this thread steps them.
+            return unsafe { step.apply(&part(0, n), None) };
         };
-        let second = tensors.each_ref().map(Tensor::shallow_clone);
-        join(lane, || adam(tensors, 0, n / 2), move || adam(second, n / 2, n));
+        let (first, second) = (part(0, n / 2), part(n / 2, n - n / 2));
+        // SAFETY: each side steps its own half of the values, and nothing else touches them
+        // until the join.
+        join(Some(lane), || unsafe { step.apply(&first, None) }, move || unsafe { step.apply(&second, None) });
     }
 
     fn state(&self) -> AdamState {
@@ -843,27 +994,129 @@ impl FlatAdam {
 }
 
 
+/// One Adam step (betas 0.9, 0.999, eps 1e-8) of a [`FlatAdam`], counted: `step = lr / (1 -
+/// b1^t)` and `sqrt_bc2 = sqrt(1 - b2^t)`, to apply to its values whole or in parts.
+#[derive(Clone, Copy)]
+struct AdamStep {
+    step: f64,
+    sqrt_bc2: f64,
+}
+
+impl AdamStep {
+    /// The step on `[param, m, v, g]` (parameters, moments, gradient: views of one length): `m =
+    /// b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2; param -= step * m / (sqrt(v) / sqrt_bc2 +
+    /// eps)`; then, with `polyak = Some((target, tau))`, `target += tau (param - target)` on the
+    /// target's same values. On the CPU in one pass, elementwise in f32 (so any split of the
+    /// values gives the same bits); elsewhere in torch operations.
+    ///
+    /// # Safety
+    /// On the CPU, no other thread reads or writes these values of `param`, `m`, `v` or `target`,
+    /// or writes those of `g`, while it runs.
+    unsafe fn apply(self, tensors: &[Tensor; 4], polyak: Option<(&Tensor, f64)>) {
+        if tensors[0].device() == Device::Cpu {
+            // SAFETY: passed on from the caller.
+            unsafe { self.apply_cpu(tensors, polyak) }
+        } else {
+            self.apply_torch(tensors, polyak)
+        }
+    }
+
+    /// [`AdamStep::apply`] in one pass over the values, instead of eight passes of torch operations.
+    ///
+    /// # Safety
+    /// As [`AdamStep::apply`].
+    unsafe fn apply_cpu(self, [p, m, v, g]: &[Tensor; 4], polyak: Option<(&Tensor, f64)>) {
+        let (b1, b2) = ((1.0 - FlatAdam::BETA1) as f32, (1.0 - FlatAdam::BETA2) as f32);
+        let (step, inv_sqrt_bc2, eps) = (self.step as f32, (1.0 / self.sqrt_bc2) as f32, FlatAdam::EPS as f32);
+        let n = p.numel();
+        assert!(g.numel() == n && m.numel() == n && v.numel() == n, "a gradient and moments of the parameters' size");
+        // SAFETY: contiguous f32 CPU tensors of `n` values (checked in `cpu_f32`), distinct
+        // storage each, that no other thread touches meanwhile (the caller's promise); `g` is
+        // only read.
+        let (p, m, v, g) = unsafe { (cpu_f32(p, 0, n), cpu_f32(m, 0, n), cpu_f32(v, 0, n), &*cpu_f32(g, 0, n)) };
+        let target = polyak.map(|(target, tau)| {
+            assert_eq!(target.numel(), n, "a target of the parameters' size");
+            // SAFETY: as above, for the target's values.
+            (unsafe { cpu_f32(target, 0, n) }, tau as f32)
+        });
+        let c = [b1, b2, step, inv_sqrt_bc2, eps];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: this CPU has AVX2.
+            return unsafe { adam_values_avx2(c, p, m, v, g, target) };
+        }
+        adam_values(c, p, m, v, g, target)
+    }
+
+    /// [`AdamStep::apply`] in torch operations (any device).
+    fn apply_torch(self, [p, m, v, g]: &[Tensor; 4], polyak: Option<(&Tensor, f64)>) {
+        // In place, two temporaries: m, v as lerps towards g, g^2; then
+        // p += m / d with d = -(sqrt(v) / sqrt(bc2) + eps) / step.
+        let _ = m.shallow_clone().lerp_(g, 1.0 - FlatAdam::BETA1);
+        let _ = v.shallow_clone().lerp_(&g.square(), 1.0 - FlatAdam::BETA2);
+        let mut d = v.sqrt();
+        let _ = d.g_div_scalar_(self.sqrt_bc2).g_add_scalar_(FlatAdam::EPS).g_mul_scalar_(-1.0 / self.step);
+        let _ = p.shallow_clone().addcdiv_(m, &d);
+        if let Some((target, tau)) = polyak {
+            let _ = target.shallow_clone().lerp_(p, tau);
+        }
+    }
+}
+
+
+/// The CPU Adam step's arithmetic, elementwise ([`AdamStep::apply`], `c = [1 - b1, 1 - b2, step,
+/// 1 / sqrt_bc2, eps]`), then the Polyak update of `target` by `tau`. Written once, compiled for
+/// the baseline vector unit and for AVX2 ([`adam_values_avx2`]): the same operations in the same
+/// order (no fused multiply-add), so the same bits.
+#[inline(always)]
+fn adam_values(c: [f32; 5], p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
+    let [b1, b2, step, inv_sqrt_bc2, eps] = c;
+    for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+        *m += b1 * (g - *m);
+        *v += b2 * (g * g - *v);
+        *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
+    }
+    if let Some((target, tau)) = target {
+        target.iter_mut().zip(p.iter()).for_each(|(t, &p)| *t += tau * (p - *t));
+    }
+}
+
+/// [`adam_values`] in AVX2's 8-wide vectors: about twice as fast as the baseline's 4-wide.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn adam_values_avx2(c: [f32; 5], p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
+    adam_values(c, p, m, v, g, target)
+}
+
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use tch::Reduction;
 
-    /// The one-pass CPU Adam is torch's Adam: the same moments and parameters as the
-    /// torch-operation step over several steps (to f32 rounding, which torch's fused
-    /// multiply-adds do their own way: within 1e-5 of each tensor's largest value).
+    /// The one-pass CPU Adam is torch's Adam: the same moments, parameters and Polyak-updated
+    /// target as the torch-operation step over several steps (to f32 rounding, which torch's
+    /// fused multiply-adds do their own way: within 1e-5 of each tensor's largest value).
     #[test]
     fn the_one_pass_cpu_adam_is_the_torch_operation_adam() {
         let mut rng = NoiseRng::new(3);
         let values: Vec<f32> = (0..700).map(|_| rng.standard_normal() as f32).collect();
         let (a, b) = (Tensor::from_slice(&values), Tensor::from_slice(&values));
+        let (ta, tb) = (a.zeros_like(), b.zeros_like());
         let (mut fused, mut reference) = (FlatAdam::new(&a, 3e-4), FlatAdam::new(&b, 3e-4));
         for _ in 0..6 {
             let g: Vec<f32> = (0..700).map(|_| rng.standard_normal() as f32).collect();
             let g = Tensor::from_slice(&g);
-            fused.step_cpu(&a, &g, Some(&Lane::new()));
-            reference.step_torch(&b, &g);
+            let tensors = |p: &Tensor, opt: &FlatAdam| [p, &opt.m, &opt.v, &g].map(Tensor::shallow_clone);
+            let (x, y) = (tensors(&a, &fused), tensors(&b, &reference));
+            // SAFETY: one thread, and no other reference to these tensors' values.
+            unsafe { fused.next_step().apply_cpu(&x, Some((&ta, 0.05))) };
+            reference.next_step().apply_torch(&y, Some((&tb, 0.05)));
         }
-        for (what, x, y) in [("parameters", &a, &b), ("m", &fused.m, &reference.m), ("v", &fused.v, &reference.v)] {
+        for (what, x, y) in [("parameters", &a, &b), ("m", &fused.m, &reference.m), ("v", &fused.v, &reference.v), ("target", &ta, &tb)] {
             let (x, y) = (to_vec(x), to_vec(y));
             let scale = y.iter().fold(0f32, |m, v| m.max(v.abs()));
             for (i, (p, q)) in x.iter().zip(&y).enumerate() {
@@ -896,7 +1149,7 @@ mod tests {
         }
     }
 
-    /// Both critics' `Q(s, a)` as `[2, B]`, from the fused views `p` (autograd leaves or not).
+    /// Both critics' `Q(s, a)` as `[2, B]`, from the twin views `p` (autograd leaves or not).
     fn twin_q(p: &[Tensor], obs: &Tensor, act: &Tensor) -> Tensor {
         let x = Tensor::cat(&[obs, act], 1);
         Tensor::stack(&[Critic::new(p, &[], 0).forward(&x).0, Critic::new(p, &[], 1).forward(&x).0], 0)
@@ -966,21 +1219,26 @@ mod tests {
             let _ = sac.actor.views[7].narrow(0, 0, 1).fill_(LOG_STD_MAX as f64 + 40.0);
             let alpha = sac.alpha();
 
-            let (actor_c, target_c) = (&sac.actor.views, &sac.target.views);
-            let next = Sac::actor_pass(actor_c, &batch.next_obs);
+            let next = Sac::actor_pass(&sac.actor.views, &batch.next_obs);
             let next = Squashed::new(&next.mean, &next.log_std, &eps_next);
-            let critic_loss = sac.critic_gradient(&batch, alpha, &next);
-            let q_next = twin_q(target_c, &batch.next_obs, &next.a).min_dim(0, false).0;
+            let q_next = twin_q(&sac.target.views, &batch.next_obs, &next.a).min_dim(0, false).0;
             let y = &batch.reward + (1.0 - &batch.terminated) * 0.99 * (q_next - &next.logp * alpha);
-            let critic = leaves(&sac.critic);
+            // The critics and the target before the critics' step.
+            let (critic, target) = (leaves(&sac.critic), sac.target.flat.copy());
+            let now = Sac::actor_pass(&sac.actor.views, &batch.obs);
+            let sample = Squashed::new(&now.mean, &now.log_std, &eps);
+            let step = sac.critic_opt.next_step();
+            let (critic_loss, at_pi) = sac.critic_step(&batch, &sac.target_value(&batch, alpha, &next), &sample.a, step);
             let q = twin_q(&critic, &batch.obs, &batch.act);
             let loss = (q.get(0).mse_loss(&y, Reduction::Mean) + q.get(1).mse_loss(&y, Reduction::Mean)) * 0.5;
             assert!((critic_loss - loss.double_value(&[])).abs() <= 1e-5 * critic_loss.abs(), "critic loss {critic_loss} vs {}", loss.double_value(&[]));
             assert_close("critic", &sac.critic.grad, &flat_gradient(&loss, &critic), &sac.critic.views);
+            // The Polyak update, on the stepped critics: target <- target + tau (critic - target).
+            let polyak = &target + (&sac.critic.flat - &target) * 0.05;
+            assert_close("target", &sac.target.flat, &to_vec(&polyak), &sac.target.views);
+            assert!(to_vec(&sac.target.flat) != to_vec(&target), "the target moved");
 
-            let now = Sac::actor_pass(&sac.actor.views, &batch.obs);
-            let sample = Squashed::new(&now.mean, &now.log_std, &eps);
-            let step = sac.actor_gradient(&batch, alpha, &now, &sample, (direction != Direction::None).then_some(&best));
+            let step = sac.actor_gradient(&batch, alpha, &now, &sample, at_pi, (direction != Direction::None).then_some(&best));
             let actor = leaves(&sac.actor);
             let pass = Sac::actor_pass(&actor, &batch.obs);
             let Squashed { a, logp, .. } = Squashed::new(&pass.mean, &pass.log_std, &eps);
@@ -1004,6 +1262,78 @@ mod tests {
             let alpha_loss = -(&log_alpha[0] * (logp.detach() + sac.target_entropy)).mean(Kind::Float);
             let want = flat_gradient(&alpha_loss, &log_alpha)[0] as f64;
             assert!(close(-(step.logp_mean + sac.target_entropy), want), "alpha gradient {} vs {want}", -(step.logp_mean + sac.target_entropy));
+        }
+    }
+
+    /// Checkpoints keep the twin critic in its fused order: critic `j` of a checkpoint's
+    /// `[2, in, out]` weights and `[2, 1, out]` biases is the learner's critic `j`, for the
+    /// critic, the target and the critic's Adam moments; and a restored learner continues bit
+    /// for bit.
+    #[test]
+    fn the_checkpoint_keeps_the_fused_critic_order() {
+        let layout = PolicyLayout { obs_dim: 4, act_dim: 2, hidden: [12, 10] };
+        let params = SacParams { lr: 1e-3, gamma: 0.99, tau: 0.1, direction: Direction::None, kappa: 0.0 };
+        let mut rng = NoiseRng::new(11);
+        let batches: Vec<Batch> = (0..3).map(|_| random_batch(&layout, 16, &mut rng)).collect();
+        let mut sac = Sac::new(layout, params, Device::Cpu, 2).unwrap();
+        sac.update(&batches[0], None);
+        let state = sac.state();
+        let x = Tensor::cat(&[&batches[1].obs, &batches[1].act], 1);
+        let fused_shapes: Vec<Vec<i64>> = critic_layers(&layout).iter().flat_map(|&(i, o)| [vec![2, i as i64, o as i64], vec![2, 1, o as i64]]).collect();
+        for (what, fused, ours) in [("critic", &state.critic, &sac.critic.flat), ("target", &state.target, &sac.target.flat), ("critic's m", &state.critic_opt.m, &sac.critic_opt.m)] {
+            let views = split(&Tensor::from_slice(fused), &fused_shapes);
+            let mine = split(ours, &sac.critic.views.iter().map(Tensor::size).collect::<Vec<_>>());
+            for j in 0..2i64 {
+                let checkpoint = Critic { p: views.iter().map(|t| t.get(j)).collect(), g: Vec::new() };
+                let learner = Critic::new(&mine, &[], j as usize);
+                assert_eq!(to_vec(&checkpoint.forward(&x).0), to_vec(&learner.forward(&x).0), "{what} {j}");
+            }
+        }
+        let mut resumed = Sac::new(layout, params, Device::Cpu, 99).unwrap();
+        resumed.restore(&state).unwrap();
+        assert_eq!(resumed.state(), state);
+        for b in &batches[1..] {
+            assert_eq!(format!("{:?}", sac.update(b, None)), format!("{:?}", resumed.update(b, None)));
+        }
+        assert_eq!(resumed.state(), sac.state(), "the restored learner went its own way");
+    }
+
+    /// The one-pass CPU loops are their torch operations (to f32 rounding): the squashed sample
+    /// (clamped log-stds on both sides, `u` near 0 and large), its backward and the clipped-Q
+    /// loss with its gradient (ties included).
+    #[test]
+    fn the_cpu_loops_are_the_torch_operations() {
+        let mut rng = NoiseRng::new(4);
+        let (rows, dims) = (64, 5);
+        let mean = normal(&mut rng, &[rows, dims]) * 3.0;
+        let _ = mean.narrow(0, 0, 1).fill_(1e-4);
+        let log_std = normal(&mut rng, &[rows, dims]) * 12.0;
+        let eps = normal(&mut rng, &[rows, dims]);
+        let (cpu, torch) = (Squashed::new_cpu(&mean, &log_std, &eps), Squashed::new_torch(&mean, &log_std, &eps));
+        let close = |what: &str, x: &Tensor, y: &Tensor| {
+            let (x, y) = (to_vec(x), to_vec(y));
+            for (i, (p, q)) in x.iter().zip(&y).enumerate() {
+                assert!((p - q).abs() <= 2e-6 * q.abs().max(1.0), "{what}[{i}]: {p} by the loop vs {q} by torch");
+            }
+        };
+        for (what, x, y) in [("a", &cpu.a, &torch.a), ("logp", &cpu.logp, &torch.logp), ("noise", &cpu.noise, &torch.noise), ("inside", &cpu.inside, &torch.inside)] {
+            close(what, x, y);
+        }
+        let inside = to_vec(&cpu.inside);
+        assert!(inside.contains(&0.0) && inside.contains(&1.0), "some log-stds clamped, some not");
+        let (da0, da1) = (normal(&mut rng, &[rows, dims]), normal(&mut rng, &[rows, dims]));
+        let mut da_torch = da0.copy();
+        da_torch = da_torch.set_requires_grad(true); // forces the torch operations
+        let ((du, dls), (du_t, dls_t)) = (cpu.backward(&da0, &da1, 0.01), cpu.backward(&da_torch, &da1, 0.01));
+        close("du", &du, &du_t.detach());
+        close("dlog_std", &dls, &dls_t.detach());
+        let (q0, q1) = (normal(&mut rng, &[rows]), normal(&mut rng, &[rows]));
+        let _ = q1.narrow(0, 0, 3).copy_(&q0.narrow(0, 0, 3));
+        let (loop_q, torch_q) = (ClippedQ::new(&q0, &q1, &cpu.logp, 0.2), ClippedQ::new(&q0.copy().set_requires_grad(true), &q1, &cpu.logp, 0.2));
+        assert!((loop_q.loss - torch_q.loss).abs() <= 1e-5 * torch_q.loss.abs().max(1.0), "loss {} vs {}", loop_q.loss, torch_q.loss);
+        assert!((loop_q.logp_mean - torch_q.logp_mean).abs() <= 1e-5 * torch_q.logp_mean.abs().max(1.0));
+        for j in 0..2 {
+            assert_eq!(to_vec(&loop_q.dq[j]), to_vec(&torch_q.dq[j].detach()), "dL/dQ_{j}");
         }
     }
 }
