@@ -5,7 +5,11 @@
 //! The rollout is timed on the vector unit workers use (AVX2 where present) and, where the CPU
 //! has it, on AVX-512 (all give the same bits), so the two can be compared in one run.
 //! `rebuild ms` is the per-rollout cost of rebuilding a mutated individual from its seed;
-//! `fwd us` one forward pass alone, `step us` the bare physics of one env step.
+//! `fwd us` one forward pass alone, `read us` one read of as many bytes as the network's
+//! parameters from cache (a sum, the forward's memory traffic without its arithmetic), `step us`
+//! the bare physics of one env step, and `limit` the ratio a forward costing only that read would
+//! give, `step / (step + read)`: the forward reads every weight once per step, so no rollout of
+//! this network in f32 gets past it on this core.
 //!
 //! Run: `scripts/bench-rollout.sh [STEPS]` (sources the set-up, builds in release, runs this).
 
@@ -26,8 +30,8 @@ fn main() {
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/gym_numpy.py");
     println!("{steps} env steps per measurement, one thread; the Rust loops best of {ROUNDS}, taken in turns\n");
     println!(
-        "{:<20} {:>12} {:>12} {:>8} {:>12} {:>9} {:>12} {:>11} {:>8} {:>8}",
-        "task", "rollout/s", "bare/s", "ratio", "gym+np/s", "vs gym", "rebuild ms", "avx512", "fwd us", "step us"
+        "{:<20} {:>12} {:>12} {:>8} {:>12} {:>9} {:>12} {:>11} {:>8} {:>8} {:>8} {:>8}",
+        "task", "rollout/s", "bare/s", "ratio", "gym+np/s", "vs gym", "rebuild ms", "avx512", "fwd us", "read us", "step us", "limit"
     );
     println!("(rollout/s on {:?}, what workers use here; avx512: the ratio on AVX-512)", aerl_worker::Simd::detect());
     for task in Task::ALL {
@@ -109,6 +113,7 @@ fn main() {
             obs[i % layout.obs_dim] = policy.mean(&obs)[0] as f64;
         }
         let forward_us = t0.elapsed().as_secs_f64() * 1e6 / 20_000.0;
+        let read_us = read_us(&blob);
         let out = Command::new(&python)
             .args([peer, task.id(), &steps.to_string()])
             .env_remove("OPENBLAS_CORETYPE")
@@ -121,7 +126,7 @@ fn main() {
         let text = String::from_utf8_lossy(&out.stdout);
         let gym: f64 = text.split(':').nth(1).and_then(|v| v.trim().trim_end_matches('}').trim().parse().ok()).expect("peer output");
         println!(
-            "{:<20} {:>12.0} {:>12.0} {:>7.3}x {:>12.0} {:>8.1}x {:>12.2} {:>10} {:>8.2} {:>8.2}",
+            "{:<20} {:>12.0} {:>12.0} {:>7.3}x {:>12.0} {:>8.1}x {:>12.2} {:>10} {:>8.2} {:>8.2} {:>8.2} {:>7.3}x",
             task.id(),
             best_rollout,
             best_bare,
@@ -131,7 +136,47 @@ fn main() {
             rebuild_ms,
             avx512.map_or("-".to_string(), |a| format!("{:.3}x", a / best_bare)),
             forward_us,
-            1e6 / best_bare
+            read_us,
+            1e6 / best_bare,
+            (1e6 / best_bare) / (1e6 / best_bare + read_us)
         );
     }
+}
+
+/// Microseconds to read `values` once, on average over 20,000 reads back to back (as the forward
+/// is timed): a sum in 64 independent lanes, vectorised at the width workers use.
+fn read_us(values: &[f32]) -> f64 {
+    let t0 = Instant::now();
+    let mut sink = 0f32;
+    for _ in 0..20_000 {
+        sink += sum(std::hint::black_box(values));
+    }
+    std::hint::black_box(sink);
+    t0.elapsed().as_secs_f64() * 1e6 / 20_000.0
+}
+
+fn sum(values: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2.
+        return unsafe { sum_avx2(values) };
+    }
+    sum_lanes(values)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sum_avx2(values: &[f32]) -> f32 {
+    sum_lanes(values)
+}
+
+#[inline(always)]
+fn sum_lanes(values: &[f32]) -> f32 {
+    let mut acc = [0f32; 64];
+    for chunk in values.chunks_exact(64) {
+        for (a, &v) in acc.iter_mut().zip(chunk) {
+            *a += v;
+        }
+    }
+    acc.iter().sum::<f32>() + values.chunks_exact(64).remainder().iter().sum::<f32>()
 }
