@@ -17,7 +17,7 @@
 //!   step and forward at the actor's sample, each critic's `dQ/da`, two products of the actor's
 //!   backward, the two halves of the actor's Adam step.
 
-use std::sync::mpsc;
+use std::sync::{Arc, Mutex, mpsc};
 
 use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN, PolicyLayout};
 use aerl_proto::noise::NoiseRng;
@@ -388,22 +388,29 @@ fn handles(tensors: &[Tensor]) -> Vec<Tensor> {
     tensors.iter().map(Tensor::shallow_clone).collect()
 }
 
+/// A half of a [`join`] sent to the lane: whichever thread takes it first runs it.
+type Half = Arc<Mutex<Option<Box<dyn FnOnce() + Send>>>>;
+
 /// A second thread for the update's independent halves. It lives as long as its learner and
-/// runs the jobs it is sent one at a time (a thread spawned per half would cost about as much as
-/// a small matrix product).
+/// runs the halves it is sent one at a time (a thread spawned per half would cost about as much
+/// as a small matrix product).
 struct Lane {
-    jobs: mpsc::Sender<Box<dyn FnOnce() + Send>>,
+    jobs: mpsc::Sender<Half>,
 }
 
 impl Lane {
     fn new() -> Self {
-        let (jobs, queue) = mpsc::channel::<Box<dyn FnOnce() + Send>>();
+        let (jobs, queue) = mpsc::channel::<Half>();
         // The thread ends when the learner drops its sender.
         std::thread::Builder::new()
             .name("sac-lane".into())
             .spawn(move || {
-                while let Ok(job) = Lane::wait(&queue) {
-                    job()
+                while let Ok(half) = Lane::wait(&queue) {
+                    // Empty when the learner's thread took it back (see `join`).
+                    let job = half.lock().expect("a half is never taken mid-panic").take();
+                    if let Some(job) = job {
+                        job()
+                    }
                 }
             })
             .expect("cannot start the SAC update's second thread");
@@ -439,7 +446,10 @@ impl Lane {
 
 /// Runs `a` here and `b` on `lane` at the same time, or `a` then `b` without a lane: the same
 /// operations in the same order on each side either way (torch runs single-threaded in the
-/// learner), so results do not depend on it. A panic in `b` comes back as a panic here.
+/// learner), so results do not depend on it. When `a` is done and the lane has not started `b`
+/// (its core taken by a worker process, or its wake-up late), this thread takes `b` back and
+/// runs it itself rather than wait for the lane's turn. A panic in `b` comes back as a panic
+/// here.
 fn join<A, B: Send + 'static>(lane: Option<&Lane>, a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send + 'static) -> (A, B) {
     let Some(lane) = lane else {
         let a = a();
@@ -449,8 +459,13 @@ fn join<A, B: Send + 'static>(lane: Option<&Lane>, a: impl FnOnce() -> A, b: imp
     let job = move || {
         let _ = done.send(std::panic::catch_unwind(std::panic::AssertUnwindSafe(b)));
     };
-    lane.jobs.send(Box::new(job)).expect("the SAC update's second thread is gone");
+    let half: Half = Arc::new(Mutex::new(Some(Box::new(job))));
+    lane.jobs.send(half.clone()).expect("the SAC update's second thread is gone");
     let a = a();
+    let unstarted = half.lock().expect("a half is never taken mid-panic").take();
+    if let Some(job) = unstarted {
+        job()
+    }
     let b = Lane::wait(&result).expect("the SAC update's second thread is gone");
     (a, b.unwrap_or_else(|e| std::panic::resume_unwind(e)))
 }
@@ -1335,5 +1350,25 @@ mod tests {
         for j in 0..2 {
             assert_eq!(to_vec(&loop_q.dq[j]), to_vec(&torch_q.dq[j].detach()), "dL/dQ_{j}");
         }
+    }
+
+    /// A half the lane has not started is taken back: with the lane held by a long job, `join`
+    /// runs both halves here, gives their results, and does not wait for the lane.
+    #[test]
+    fn a_join_takes_back_a_half_the_lane_has_not_started() {
+        let lane = Lane::new();
+        let (release, held) = mpsc::channel::<()>();
+        let busy: Half = Arc::new(Mutex::new(Some(Box::new(move || {
+            let _ = held.recv_timeout(std::time::Duration::from_secs(30));
+        }))));
+        lane.jobs.send(busy).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let t0 = std::time::Instant::now();
+        let (a, b) = join(Some(&lane), || 2 + 2, || 6 * 7);
+        assert_eq!((a, b), (4, 42));
+        assert!(t0.elapsed() < std::time::Duration::from_secs(10), "the join waited for the lane");
+        release.send(()).unwrap();
+        // The lane runs halves again once free.
+        assert_eq!(join(Some(&lane), || 1, || 2), (1, 2));
     }
 }
