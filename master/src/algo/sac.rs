@@ -605,7 +605,7 @@ impl Sac {
     /// Overwrites the actor's trunk + mean head (the individual part) with `individual`.
     pub fn set_actor_individual(&mut self, individual: &[f32]) {
         assert_eq!(individual.len(), self.layout.individual_len());
-        self.actor.flat.narrow(0, 0, individual.len() as i64).copy_(&Tensor::from_slice(individual).to_device(self.device));
+        self.individual().copy_(&Tensor::from_slice(individual).to_device(self.device));
     }
 
     /// Current temperature `alpha = exp(log_alpha)`.
@@ -723,7 +723,7 @@ impl Sac {
         // direction term (Eq. 7-12) on one lane, the gradient down to fc1 and its weights on the
         // other.
         let (g, dz, h1, h2) = (handles(&ga[2..8]), dz2.shallow_clone(), pass.h1.shallow_clone(), pass.h2.shallow_clone());
-        let (individual, best, params) = (self.actor.flat.narrow(0, 0, self.layout.individual_len() as i64), best.map(Tensor::shallow_clone), self.params);
+        let (individual, best, params) = (self.individual(), best.map(Tensor::shallow_clone), self.params);
         let ((), direction) = join(
             self.lane.as_ref(),
             || {
@@ -750,7 +750,12 @@ impl Sac {
 
     /// [`direction_and_gradient`] of this actor's individual part.
     fn direction_with_gradient(&self, best: &Tensor) -> (f64, Tensor) {
-        direction_and_gradient(&self.actor.flat.narrow(0, 0, self.layout.individual_len() as i64), best, self.params.direction, self.params.kappa)
+        direction_and_gradient(&self.individual(), best, self.params.direction, self.params.kappa)
+    }
+
+    /// The actor's individual part `phi_RL` (trunk and mean head): a view of its parameters.
+    fn individual(&self) -> Tensor {
+        self.actor.flat.narrow(0, 0, self.layout.individual_len() as i64)
     }
 
     /// `D(phi_RL, phi_best)` of Eq. 7/8 (0 when the direction term is off).
@@ -796,6 +801,8 @@ impl Sac {
         check("actor", s.actor.len(), self.layout.actor_len())?;
         check("critic", s.critic.len(), critic_len(&self.layout))?;
         check("target critic", s.target.len(), critic_len(&self.layout))?;
+        check("critic optimizer's m", s.critic_opt.m.len(), critic_len(&self.layout))?;
+        check("critic optimizer's v", s.critic_opt.v.len(), critic_len(&self.layout))?;
         let dev = self.device;
         self.actor.flat.copy_(&Tensor::from_slice(&s.actor).to_device(dev));
         let blocks = |fused: &[f32]| Tensor::from_slice(&reorder_critic(&self.layout, fused, true)).to_device(dev);
@@ -803,8 +810,6 @@ impl Sac {
         self.target.flat.copy_(&blocks(&s.target));
         self.log_alpha.flat.copy_(&Tensor::from_slice(&[s.log_alpha]).to_device(dev));
         self.actor_opt.restore(&s.actor_opt, dev)?;
-        let n = critic_len(&self.layout);
-        anyhow::ensure!(s.critic_opt.m.len() == n && s.critic_opt.v.len() == n, "checkpoint's critic optimizer state has {} values, the network {n}", s.critic_opt.m.len());
         self.critic_opt.restore(&AdamState { m: reorder_critic(&self.layout, &s.critic_opt.m, true), v: reorder_critic(&self.layout, &s.critic_opt.v, true), t: s.critic_opt.t }, dev)?;
         self.alpha_opt.restore(&s.alpha_opt, dev)?;
         self.rng = s.rng.clone();
