@@ -137,10 +137,11 @@ fn update_products(l: &PolicyLayout, b: usize) -> Vec<(usize, usize, usize, usiz
     p.extend(critic);
     p.extend([(2, h2, b, 1), (2, b, 1, h2), (2, h1, b, h2), (2, b, h2, h1), (2, i, b, h1)]);
     // Actor loss: the actor on s, the critic on (s, a) as a constant, its input gradients down
-    // to the action, then the actor's weight and input gradients.
+    // to the action (each row through its minimum critic alone: half the rows each, on
+    // average), then the actor's weight and input gradients.
     p.extend(actor);
     p.extend(critic);
-    p.extend([(2, b, 1, h2), (2, b, h2, h1), (2, b, h1, i)]);
+    p.extend([(2, b / 2, h2, h1), (2, b / 2, h1, a)]);
     p.extend([(1, h2, b, a), (1, b, a, h2), (1, h2, b, a), (1, b, a, h2), (1, h1, b, h2), (1, b, h2, h1), (1, h1, b, o)]);
     p
 }

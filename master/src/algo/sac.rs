@@ -11,7 +11,8 @@
 //! - the gradients are written by hand, layer by layer, into a flat gradient tensor per network
 //!   (views per weight and bias, like the parameters), for one Adam step over the flat vector:
 //!   no autograd graph, no gradient concatenation, and only the products the chain rule needs
-//!   (the actor loss takes `dQ/da` through the critics, not their weight gradients);
+//!   (the actor loss takes `dQ/da` through the critics, not their weight gradients, and each
+//!   row's through its minimum critic alone);
 //! - on the CPU, torch runs single-threaded and the update splits into halves that run on two
 //!   threads ([`join`]): the actor on `s` and `s'`, the two target critics, each critic's fit,
 //!   step and forward at the actor's sample, each critic's `dQ/da`, two products of the actor's
@@ -230,14 +231,14 @@ impl Squashed {
         Squashed { a: u.tanh(), logp: gauss - log_det, noise, inside: clamped.eq_tensor(log_std).to_kind(Kind::Float) }
     }
 
-    /// The actor loss's gradient at the sample's pre-squash `u` and raw `log_std`, from `dL/da
-    /// = da0 + da1` (through each critic): `dL/du = dL/da (1 - a^2) + c 2a` with `c = alpha / B`
+    /// The actor loss's gradient at the sample's pre-squash `u` and raw `log_std`, from `dL/da`
+    /// (through the critics): `dL/du = dL/da (1 - a^2) + c 2a` with `c = alpha / B`
     /// (`d log pi/du = 2 tanh(u)`: the Gaussian term does not depend on `u` given `eps`), `dL/dmean
     /// = dL/du`, and `dL/dlog_std = (dL/du std eps - c)` where the clamp passes. On the CPU in one
     /// pass, else in torch operations.
-    fn backward(&self, da0: &Tensor, da1: &Tensor, c: f64) -> (Tensor, Tensor) {
-        if !on_cpu(&[da0, da1, &self.a]) {
-            let du = (da0 + da1) * (1.0 - self.a.square()) + &self.a * (2.0 * c);
+    fn backward(&self, da: &Tensor, c: f64) -> (Tensor, Tensor) {
+        if !on_cpu(&[da, &self.a]) {
+            let du = da * (1.0 - self.a.square()) + &self.a * (2.0 * c);
             let dlog_std = (&du * &self.noise - c) * &self.inside;
             return (du, dlog_std);
         }
@@ -245,11 +246,11 @@ impl Squashed {
         let [du, dlog_std] = [(); 2].map(|_| self.a.empty_like());
         let c = c as f32;
         // SAFETY: contiguous f32 CPU tensors of this thread; the outputs are new, the inputs read.
-        let (d0, d1, a, noise, inside, out_du, out_dlog_std) = unsafe {
-            (&*cpu_f32(da0, 0, n), &*cpu_f32(da1, 0, n), &*cpu_f32(&self.a, 0, n), &*cpu_f32(&self.noise, 0, n), &*cpu_f32(&self.inside, 0, n), cpu_f32(&du, 0, n), cpu_f32(&dlog_std, 0, n))
+        let (da, a, noise, inside, out_du, out_dlog_std) = unsafe {
+            (&*cpu_f32(da, 0, n), &*cpu_f32(&self.a, 0, n), &*cpu_f32(&self.noise, 0, n), &*cpu_f32(&self.inside, 0, n), cpu_f32(&du, 0, n), cpu_f32(&dlog_std, 0, n))
         };
         for k in 0..n {
-            let du = (d0[k] + d1[k]) * (1.0 - a[k] * a[k]) + a[k] * (2.0 * c);
+            let du = da[k] * (1.0 - a[k] * a[k]) + a[k] * (2.0 * c);
             out_du[k] = du;
             out_dlog_std[k] = (du * noise[k] - c) * inside[k];
         }
@@ -258,39 +259,57 @@ impl Squashed {
 }
 
 /// The actor loss's SAC part `E[alpha log pi(a|s) - min_j Q_j(s, a)]` at the critics' values
-/// `q0, q1` and the sample's `logp` (`[B]` each), with `E[log pi]` and `dL/dQ_j`: `-1/B` on the
-/// critic that is the minimum (the first on a tie), 0 on the other.
+/// `q0, q1` and the sample's `logp` (`[B]` each), with `E[log pi]` and where its gradient flows:
+/// `dL/dQ_j` is `-1/B` on the rows where critic `j` is the minimum (the first on a tie) and 0 on
+/// the others, so each row's `dQ/da` is taken through its minimum critic alone.
 struct ClippedQ {
     loss: f64,
     logp_mean: f64,
-    dq: [Tensor; 2],
+    /// The batch rows where critic `j` is the minimum (ascending): a partition of the batch.
+    rows: [Vec<i64>; 2],
 }
 
 impl ClippedQ {
     /// On the CPU outside autograd in one pass over the batch, else in torch operations.
     fn new(q0: &Tensor, q1: &Tensor, logp: &Tensor, alpha: f64) -> Self {
-        let rows = q0.size()[0];
         if !on_cpu(&[q0, q1, logp]) {
             let first = q0.le_tensor(q1);
             return ClippedQ {
                 loss: (logp * alpha - q0.minimum(q1)).mean(Kind::Float).double_value(&[]),
                 logp_mean: logp.mean(Kind::Float).double_value(&[]),
-                dq: [first.to_kind(Kind::Float) * (-1.0 / rows as f64), first.logical_not().to_kind(Kind::Float) * (-1.0 / rows as f64)],
+                rows: [&first, &first.logical_not()].map(|m| Vec::<i64>::try_from(m.nonzero().squeeze_dim(1).to_device(Device::Cpu)).expect("i64 rows")),
             };
         }
-        let dq = [(); 2].map(|_| q0.empty_like());
-        let (n, step) = (rows as usize, (-1.0 / rows as f64) as f32);
-        // SAFETY: contiguous f32 CPU tensors of this thread; the outputs are new, the inputs read.
-        let (q0, q1, logp, dq0, dq1) = unsafe { (&*cpu_f32(q0, 0, n), &*cpu_f32(q1, 0, n), &*cpu_f32(logp, 0, n), cpu_f32(&dq[0], 0, n), cpu_f32(&dq[1], 0, n)) };
-        let (mut loss, mut logp_sum) = (0f64, 0f64);
+        let n = q0.size()[0] as usize;
+        // SAFETY: contiguous f32 CPU tensors of this thread, only read.
+        let (q0, q1, logp) = unsafe { (&*cpu_f32(q0, 0, n), &*cpu_f32(q1, 0, n), &*cpu_f32(logp, 0, n)) };
+        let (mut loss, mut logp_sum, mut rows) = (0f64, 0f64, [Vec::with_capacity(n), Vec::with_capacity(n)]);
         for b in 0..n {
-            let first = q0[b] <= q1[b];
+            rows[(q0[b] > q1[b]) as usize].push(b as i64);
             loss += alpha * logp[b] as f64 - q0[b].min(q1[b]) as f64;
             logp_sum += logp[b] as f64;
-            (dq0[b], dq1[b]) = if first { (step, 0.0) } else { (0.0, step) };
         }
-        ClippedQ { loss: loss / n as f64, logp_mean: logp_sum / n as f64, dq }
+        ClippedQ { loss: loss / n as f64, logp_mean: logp_sum / n as f64, rows }
     }
+}
+
+/// A tensor like `like` (`[B, n]`) whose rows `rows_j` are the rows of `values_j`, the pairs'
+/// rows a partition of `0..B`: on the CPU by a loop, else by torch's `index_copy`.
+fn scatter_rows(like: &Tensor, parts: [(&[i64], &Tensor); 2]) -> Tensor {
+    if !on_cpu(&[like, parts[0].1, parts[1].1]) {
+        return parts.iter().fold(like.zeros_like(), |t, (rows, values)| t.index_copy(0, &Tensor::from_slice(rows).to_device(like.device()), values));
+    }
+    let (batch, width) = like.size2().expect("a [B, n] tensor");
+    let mut out = vec![0f32; (batch * width) as usize];
+    for (rows, values) in parts {
+        let w = width as usize;
+        // SAFETY: a contiguous f32 CPU tensor (checked in `cpu_f32`), only read.
+        let v = unsafe { &*cpu_f32(values, 0, values.numel()) };
+        for (r, &b) in rows.iter().enumerate() {
+            out[b as usize * w..][..w].copy_from_slice(&v[r * w..][..w]);
+        }
+    }
+    Tensor::from_slice(&out).view([batch, width])
 }
 
 /// Whether `tensors` are CPU tensors outside autograd (for the one-pass CPU loops).
@@ -334,12 +353,32 @@ impl Critic {
         (p[5].addmm(&h2, &p[4]).squeeze_dim(-1), CriticPass { h1, h2 })
     }
 
-    /// `dL/dz1, dL/dz2` of the hidden layers (pre-activation) from `dq = dL/dQ` `[B]`.
-    fn hidden_grads(&self, pass: &CriticPass, dq: &Tensor) -> (Tensor, Tensor) {
-        // dL/dh2 = dq w3^T, an outer product ([B, 1] x [1, h2]).
-        let dz2 = relu_backward(&(dq.unsqueeze(-1) * self.p[4].tr()), &pass.h2);
-        let dz1 = relu_backward(&dz2.mm(&self.p[2].tr()), &pass.h1);
-        (dz1, dz2)
+    /// The fit's loss `sum_b (Q_b - y_b)^2 / 2B`, `dL/dQ = (Q - y) / B` (`[B, 1]`) and `dL/dz2 =
+    /// dL/dQ w3^T [h2 > 0]` in one pass over the batch on the CPU, else by torch operations
+    /// (the loss summed in f64 on the CPU, in f32 by torch).
+    fn output_grads(&self, q: &Tensor, y: &Tensor, pass: &CriticPass) -> (f64, Tensor, Tensor) {
+        let rows = q.size()[0];
+        if !on_cpu(&[q, y, &pass.h2, &self.p[4]]) {
+            let err: Tensor = q - y;
+            let loss = err.square().sum(Kind::Float).double_value(&[]) / (2.0 * rows as f64);
+            let dq = err / rows as f64;
+            let dz2 = relu_backward(dq.unsqueeze(-1) * self.p[4].tr(), &pass.h2);
+            return (loss, dq.unsqueeze(-1), dz2);
+        }
+        let (n, width) = (rows as usize, pass.h2.size()[1] as usize);
+        let (dq, dz2) = (Tensor::empty([rows, 1], (Kind::Float, Device::Cpu)), pass.h2.empty_like());
+        // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`); `dq` and `dz2` are new, the
+        // rest only read.
+        let (q, y, h2, w3, out_dq, out_dz2) =
+            unsafe { (&*cpu_f32(q, 0, n), &*cpu_f32(y, 0, n), &*cpu_f32(&pass.h2, 0, n * width), &*cpu_f32(&self.p[4], 0, width), cpu_f32(&dq, 0, n), cpu_f32(&dz2, 0, n * width)) };
+        let mut sum = 0f64;
+        for b in 0..n {
+            let err = q[b] - y[b];
+            sum += (err as f64) * (err as f64);
+            out_dq[b] = err / rows as f32;
+            masked_scale(&mut out_dz2[b * width..][..width], &h2[b * width..][..width], w3, out_dq[b]);
+        }
+        (sum / (2.0 * rows as f64), dq, dz2)
     }
 
     /// This critic's half of the critic loss, `sum_b (Q(x_b) - y_b)^2 / 2B`, and its gradient in
@@ -347,12 +386,8 @@ impl Critic {
     /// layer `dW = input^T dz` and `db` the batch sum of `dz`.
     fn fit(&self, x: &Tensor, y: &Tensor) -> f64 {
         let (q, pass) = self.forward(x);
-        let rows = q.size()[0] as f64;
-        let err: Tensor = q - y;
-        let loss = err.square().sum(Kind::Float).double_value(&[]) / (2.0 * rows);
-        let dq = err / rows;
-        let (dz1, dz2) = self.hidden_grads(&pass, &dq);
-        let dq = dq.unsqueeze(-1);
+        let (loss, dq, dz2) = self.output_grads(&q, y, &pass);
+        let dz1 = relu_backward(dz2.mm(&self.p[2].tr()), &pass.h1);
         for (k, (input, dz)) in [(x, &dz1), (&pass.h1, &dz2), (&pass.h2, &dq)].into_iter().enumerate() {
             let _ = input.tr().mm_out(&self.g[2 * k], dz);
             let _ = dz.sum_intlist_out(&self.g[2 * k + 1], 0, true, Kind::Float);
@@ -360,12 +395,50 @@ impl Critic {
         loss
     }
 
-    /// `dL/da` `[B, |A|]` through this critic (a constant) from `dq = dL/dQ`: the gradient into
-    /// its first layer's action rows (the inputs after the `obs_dim` state values).
-    fn action_gradient(&self, pass: &CriticPass, dq: &Tensor, obs_dim: i64) -> Tensor {
-        let (dz1, _) = self.hidden_grads(pass, dq);
+    /// `dL/da` `[n, |A|]` through this critic (a constant) at the batch rows `rows` (`n` indices
+    /// into the pass), where `dL/dQ = c`: the gradient into its first layer's action rows (the
+    /// inputs after the `obs_dim` state values). Only the rows whose gradient runs through this
+    /// critic enter its products. On the CPU the steps around the product are one-pass loops
+    /// ([`Critic::action_gradient_cpu`]), else torch operations.
+    fn action_gradient(&self, pass: &CriticPass, rows: &[i64], c: f64, obs_dim: i64) -> Tensor {
+        if on_cpu(&[&pass.h1, &self.p[0]]) {
+            return self.action_gradient_cpu(pass, rows, c as f32, obs_dim as usize);
+        }
+        self.action_gradient_torch(pass, rows, c, obs_dim)
+    }
+
+    /// [`Critic::action_gradient`] in torch operations (any device).
+    fn action_gradient_torch(&self, pass: &CriticPass, rows: &[i64], c: f64, obs_dim: i64) -> Tensor {
+        let rows = Tensor::from_slice(rows).to_device(pass.h1.device());
+        let (h1, h2) = (pass.h1.index_select(0, &rows), pass.h2.index_select(0, &rows));
+        // dL/dh2 = c w3^T on every row.
+        let dz2 = relu_backward((self.p[4].tr() * c).expand_as(&h2), &h2);
+        let dz1 = relu_backward(dz2.mm(&self.p[2].tr()), &h1);
         let w1 = &self.p[0];
         dz1.mm(&w1.narrow(0, obs_dim, w1.size()[0] - obs_dim).tr())
+    }
+
+    /// [`Critic::action_gradient`] with its small steps in loops, which at these sizes cost less
+    /// than torch's row gathers, ReLU masks and its product with an `|A|`-wide output: `dz2 = c
+    /// w3^T [h2 > 0]` gathered at the rows in one pass; `dz2 W2^T` by torch; then per row the
+    /// mask `[h1 > 0]` and the `|A|` dot products with `W1`'s action rows ([`action_rows`]).
+    fn action_gradient_cpu(&self, pass: &CriticPass, rows: &[i64], c: f32, obs_dim: usize) -> Tensor {
+        let ((batch, w1), (_, w2), n) = (pass.h1.size2().unwrap(), pass.h2.size2().unwrap(), rows.len());
+        let (batch, w1, w2, acts) = (batch as usize, w1 as usize, w2 as usize, self.p[0].size()[0] as usize - obs_dim);
+        let dz2 = Tensor::empty([n as i64, w2 as i64], (Kind::Float, Device::Cpu));
+        // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`); `dz2` is new, the rest only
+        // read (the other lane reads the same pass, never writes it).
+        let (h2, w3, out) = unsafe { (&*cpu_f32(&pass.h2, 0, batch * w2), &*cpu_f32(&self.p[4], 0, w2), cpu_f32(&dz2, 0, n * w2)) };
+        for (o, &b) in out.chunks_exact_mut(w2).zip(rows) {
+            masked_scale(o, &h2[b as usize * w2..][..w2], w3, c);
+        }
+        let dz1 = dz2.mm(&self.p[2].tr());
+        let da = Tensor::empty([n as i64, acts as i64], (Kind::Float, Device::Cpu));
+        // SAFETY: as above; `dz1` and `da` are new.
+        let (h1, dz1, w_a, out) =
+            unsafe { (&*cpu_f32(&pass.h1, 0, batch * w1), cpu_f32(&dz1, 0, n * w1), &*cpu_f32(&self.p[0], obs_dim * w1, (obs_dim + acts) * w1), cpu_f32(&da, 0, n * acts)) };
+        action_rows(rows, w1, h1, dz1, w_a, out);
+        da
     }
 }
 
@@ -470,9 +543,104 @@ fn join<A, B: Send + 'static>(lane: Option<&Lane>, a: impl FnOnce() -> A, b: imp
     (a, b.unwrap_or_else(|e| std::panic::resume_unwind(e)))
 }
 
-/// `dL/dz = dL/dh * [h > 0]` through `h = relu(z)`.
-fn relu_backward(dh: &Tensor, h: &Tensor) -> Tensor {
-    h.threshold_backward(dh, 0.0)
+/// `out[r, k] = sum_i [h_i > 0] dz_i w_a[k, i]` with `h` row `rows[r]` of `h1` and `dz` row `r`
+/// of `dz1` (masked in place), all rows `width` wide: `dL/da` of each row from `dL/dh1`. Each
+/// sum is eight partial sums (lane `i % 8`, [`lane_sums`]) added pairwise in a fixed order, then
+/// the tail past the last whole eight: the same bits on every CPU.
+fn action_rows(rows: &[i64], width: usize, h1: &[f32], dz1: &mut [f32], w_a: &[f32], out: &mut [f32]) {
+    let acts = w_a.len() / width;
+    let whole = width - width % 8;
+    for ((d, &b), out) in dz1.chunks_exact_mut(width).zip(rows).zip(out.chunks_exact_mut(acts)) {
+        relu_mask(d, &h1[b as usize * width..][..width]);
+        // Four actions at a time (the last group repeats its last row where it is short).
+        for k0 in (0..acts).step_by(4) {
+            let w: [&[f32]; 4] = std::array::from_fn(|j| &w_a[(k0 + j).min(acts - 1) * width..][..width]);
+            let acc = lane_sums(&d[..whole], w.map(|w| &w[..whole]));
+            for (j, o) in out[k0..acts.min(k0 + 4)].iter_mut().enumerate() {
+                let (a, tail) = (&acc[j], d[whole..].iter().zip(&w[j][whole..]).fold(0.0, |s, (d, w)| s + d * w));
+                *o = (((a[0] + a[4]) + (a[2] + a[6])) + ((a[1] + a[5]) + (a[3] + a[7]))) + tail;
+            }
+        }
+    }
+}
+
+/// `acc[j][l] = sum_c d[8c + l] w_j[8c + l]` in `c` order, each term a product then a sum (no
+/// fused multiply-add): by AVX2 registers where the CPU has them, else by arrays, the same
+/// bits. `d` and the `w_j` are whole eights long.
+fn lane_sums(d: &[f32], w: [&[f32]; 4]) -> [[f32; 8]; 4] {
+    assert!(d.len() % 8 == 0 && w.iter().all(|w| w.len() == d.len()), "whole eights of equal length");
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2; the lengths are checked above.
+        return unsafe { lane_sums_avx2(d, w) };
+    }
+    lane_sums_portable(d, w)
+}
+
+/// [`lane_sums`] by arrays (the compiler's vector unit of the baseline).
+fn lane_sums_portable(d: &[f32], w: [&[f32]; 4]) -> [[f32; 8]; 4] {
+    let mut acc = [[0f32; 8]; 4];
+    for (c, d) in d.chunks_exact(8).enumerate() {
+        for (acc, w) in acc.iter_mut().zip(&w) {
+            for (l, (a, w)) in acc.iter_mut().zip(&w[8 * c..8 * c + 8]).enumerate() {
+                *a += d[l] * w;
+            }
+        }
+    }
+    acc
+}
+
+/// [`lane_sums`] in AVX2 registers, one per action.
+///
+/// # Safety
+/// The CPU has AVX2, and `d` and each `w_j` hold the same whole number of eights.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lane_sums_avx2(d: &[f32], w: [&[f32]; 4]) -> [[f32; 8]; 4] {
+    use std::arch::x86_64::*;
+    let mut acc = [[0f32; 8]; 4];
+    // SAFETY: every load reads eight values below `d.len()`, which each `w_j` has too.
+    unsafe {
+        let mut r = [_mm256_setzero_ps(); 4];
+        for c in (0..d.len()).step_by(8) {
+            let dv = _mm256_loadu_ps(d.as_ptr().add(c));
+            for (r, w) in r.iter_mut().zip(&w) {
+                *r = _mm256_add_ps(*r, _mm256_mul_ps(dv, _mm256_loadu_ps(w.as_ptr().add(c))));
+            }
+        }
+        for (a, r) in acc.iter_mut().zip(r) {
+            _mm256_storeu_ps(a.as_mut_ptr(), r);
+        }
+    }
+    acc
+}
+
+/// `dL/dz = dL/dh * [h > 0]` through `h = relu(z)`: on the CPU in place over `dh` (a tensor of
+/// the caller's own), else by torch.
+fn relu_backward(dh: Tensor, h: &Tensor) -> Tensor {
+    if !on_cpu(&[&dh, h]) || !dh.is_contiguous() || dh.size() != h.size() {
+        return h.threshold_backward(&dh, 0.0);
+    }
+    let n = dh.numel();
+    // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`): `dh` the caller's own, `h` only
+    // read.
+    let (d, h) = unsafe { (cpu_f32(&dh, 0, n), &*cpu_f32(h, 0, n)) };
+    relu_mask(d, h);
+    dh
+}
+
+/// `out_i = c w_i [h_i > 0]`: a row of `dL/dz2 = dL/dQ w3^T` through the ReLU at `h2`.
+fn masked_scale(out: &mut [f32], h: &[f32], w: &[f32], c: f32) {
+    for ((o, &h), &w) in out.iter_mut().zip(h).zip(w) {
+        *o = if h > 0.0 { c * w } else { 0.0 };
+    }
+}
+
+/// `d_i = d_i [h_i > 0]`, in place.
+fn relu_mask(d: &mut [f32], h: &[f32]) {
+    for (d, &h) in d.iter_mut().zip(h) {
+        *d = if h > 0.0 { *d } else { 0.0 };
+    }
 }
 
 /// `D(phi_RL, phi_best)` of the actor's individual part `phi_RL`: Eq. 7 (`kappa ||phi_RL -
@@ -626,7 +794,10 @@ impl Sac {
         let _ = h1.relu_();
         let mut h2 = p[3].addmm(&h1, &p[2].tr());
         let _ = h2.relu_();
-        let (mean, log_std) = (p[5].addmm(&h2, &p[4].tr()), p[7].addmm(&h2, &p[6].tr()));
+        // The heads as `W h2^T` (`[|A|, B]`, then transposed): torch's product with |A| rows is
+        // faster than with |A| columns.
+        let head = |w: &Tensor, b: &Tensor| b.unsqueeze(-1).addmm(w, &h2.tr()).tr().contiguous();
+        let (mean, log_std) = (head(&p[4], &p[5]), head(&p[6], &p[7]));
         ActorPass { h1, h2, mean, log_std }
     }
 
@@ -707,18 +878,20 @@ impl Sac {
     /// The actor loss `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` with the
     /// actor's pass `pass` on `s`, its sample `s` and the critics' forwards at it `at_pi`, and its
     /// gradient in the actor's parameters, written into `actor.grad`. The critics are constants
-    /// here: only `dQ/da` is taken through them, one critic per lane.
+    /// here: only `dQ/da` is taken through them, each row through its minimum critic alone (the
+    /// other's gradient there is 0), one critic per lane.
     fn actor_gradient(&self, batch: &Batch, alpha: f64, pass: &ActorPass, s: &Squashed, at_pi: [(Tensor, CriticPass); 2], best: Option<&Tensor>) -> ActorStep {
         let (pa, ga) = (&self.actor.views, &self.actor.grads);
         let [(q0, p0), (q1, p1)] = at_pi;
         let rows = q0.size()[0] as f64;
-        let ClippedQ { mut loss, logp_mean, dq: [dq0, dq1] } = ClippedQ::new(&q0, &q1, &s.logp, alpha);
-        let (critic, obs_dim) = (self.critics[1].handle(), self.layout.obs_dim as i64);
-        let (da0, da1) =
-            join(self.lane.as_ref(), || self.critics[0].action_gradient(&p0, &dq0, obs_dim), move || critic.action_gradient(&p1, &dq1, obs_dim));
-        let (du, dlog_std) = s.backward(&da0, &da1, alpha / rows);
-        // The trunk's gradient at fc2's output, dx = dz W through both heads.
-        let dz2 = relu_backward(&dlog_std.mm(&pa[6]).addmm(&du, &pa[4]), &pass.h2);
+        let ClippedQ { mut loss, logp_mean, rows: [rows0, rows1] } = ClippedQ::new(&q0, &q1, &s.logp, alpha);
+        let (critic, obs_dim, c) = (self.critics[1].handle(), self.layout.obs_dim as i64, -1.0 / rows);
+        let (da0, (da1, rows1)) =
+            join(self.lane.as_ref(), || self.critics[0].action_gradient(&p0, &rows0, c, obs_dim), move || (critic.action_gradient(&p1, &rows1, c, obs_dim), rows1));
+        let da = scatter_rows(&s.a, [(&rows0, &da0), (&rows1, &da1)]);
+        let (du, dlog_std) = s.backward(&da, alpha / rows);
+        // The trunk's gradient at fc2's output, dx = dz W through both heads (one product).
+        let dz2 = relu_backward(Tensor::cat(&[&du, &dlog_std], 1).mm(&Tensor::cat(&[&pa[4], &pa[6]], 0)), &pass.h2);
         // The heads' and fc2's weight gradients (dW = dz^T x, db = the batch sum of dz) and the
         // direction term (Eq. 7-12) on one lane, the gradient down to fc1 and its weights on the
         // other.
@@ -727,7 +900,7 @@ impl Sac {
         let ((), direction) = join(
             self.lane.as_ref(),
             || {
-                let dz1 = relu_backward(&dz2.mm(&pa[2]), &pass.h1);
+                let dz1 = relu_backward(dz2.mm(&pa[2]), &pass.h1);
                 let _ = dz1.tr().mm_out(&ga[0], &batch.obs);
                 let _ = dz1.sum_intlist_out(&ga[1], 0, false, Kind::Float);
             },
@@ -927,6 +1100,10 @@ fn keep_freed_heap() {
 unsafe fn cpu_f32(t: &Tensor, start: usize, end: usize) -> &mut [f32] {
     assert!(t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous(), "a contiguous f32 CPU tensor");
     assert!(start <= end && end <= t.numel(), "values {start}..{end} of a tensor of {}", t.numel());
+    if start == end {
+        // An empty tensor may have no storage at all (a null `data_ptr`).
+        return &mut [];
+    }
     // SAFETY: `data_ptr` points at `numel` f32 values (checked above) that live as long as `t`.
     unsafe { std::slice::from_raw_parts_mut((t.data_ptr() as *mut f32).add(start), end - start) }
 }
@@ -1341,10 +1518,9 @@ mod tests {
         }
         let inside = to_vec(&cpu.inside);
         assert!(inside.contains(&0.0) && inside.contains(&1.0), "some log-stds clamped, some not");
-        let (da0, da1) = (normal(&mut rng, &[rows, dims]), normal(&mut rng, &[rows, dims]));
-        let mut da_torch = da0.copy();
-        da_torch = da_torch.set_requires_grad(true); // forces the torch operations
-        let ((du, dls), (du_t, dls_t)) = (cpu.backward(&da0, &da1, 0.01), cpu.backward(&da_torch, &da1, 0.01));
+        let da = normal(&mut rng, &[rows, dims]);
+        let da_torch = da.copy().set_requires_grad(true); // forces the torch operations
+        let ((du, dls), (du_t, dls_t)) = (cpu.backward(&da, 0.01), cpu.backward(&da_torch, 0.01));
         close("du", &du, &du_t.detach());
         close("dlog_std", &dls, &dls_t.detach());
         let (q0, q1) = (normal(&mut rng, &[rows]), normal(&mut rng, &[rows]));
@@ -1352,8 +1528,50 @@ mod tests {
         let (loop_q, torch_q) = (ClippedQ::new(&q0, &q1, &cpu.logp, 0.2), ClippedQ::new(&q0.copy().set_requires_grad(true), &q1, &cpu.logp, 0.2));
         assert!((loop_q.loss - torch_q.loss).abs() <= 1e-5 * torch_q.loss.abs().max(1.0), "loss {} vs {}", loop_q.loss, torch_q.loss);
         assert!((loop_q.logp_mean - torch_q.logp_mean).abs() <= 1e-5 * torch_q.logp_mean.abs().max(1.0));
-        for j in 0..2 {
-            assert_eq!(to_vec(&loop_q.dq[j]), to_vec(&torch_q.dq[j].detach()), "dL/dQ_{j}");
+        let (loop_rows, torch_rows) = (loop_q.rows.clone(), torch_q.rows.clone());
+        assert_eq!(loop_rows, torch_rows, "the minimum critic's rows");
+        assert!(loop_rows[0].starts_with(&[0, 1, 2]), "a tie goes to the first critic");
+        let mut all = [loop_rows[0].clone(), loop_rows[1].clone()].concat();
+        all.sort();
+        assert_eq!(all, (0..rows).collect::<Vec<i64>>(), "the rows are a partition of the batch");
+    }
+
+    /// The critic's CPU loops are the torch operations (to f32 rounding): the fit's loss,
+    /// `dL/dQ` and `dL/dz2`, and `dQ/da` at a subset of rows, at widths with and without a tail
+    /// past whole eights and for no rows at all; and the AVX2 lane sums are the portable ones
+    /// bit for bit.
+    #[test]
+    fn the_cpu_critic_loops_are_the_torch_operations() {
+        let mut rng = NoiseRng::new(21);
+        for (hidden, acts) in [([32, 24], 3), ([20, 13], 5), ([16, 8], 1)] {
+            let layout = PolicyLayout { obs_dim: 4, act_dim: acts, hidden };
+            let mut sac = Sac::new(layout, SacParams { lr: 1e-3, gamma: 0.99, tau: 0.1, direction: Direction::None, kappa: 0.0 }, Device::Cpu, 8).unwrap();
+            sac.update(&random_batch(&layout, 30, &mut rng), None);
+            let x = normal(&mut rng, &[30, (4 + acts) as i64]);
+            let (q, pass) = sac.critics[1].forward(&x);
+            let y = normal(&mut rng, &[30]);
+            let (cpu, torch) = (sac.critics[1].output_grads(&q, &y, &pass), sac.critics[1].output_grads(&q.copy().set_requires_grad(true), &y, &pass));
+            assert!((cpu.0 - torch.0).abs() <= 1e-5 * torch.0, "fit loss {} by the loop vs {} by torch", cpu.0, torch.0);
+            for (what, c, t) in [("dL/dQ", &cpu.1, &torch.1), ("dL/dz2", &cpu.2, &torch.2)] {
+                assert_eq!(c.size(), t.size(), "{what}'s shape");
+                assert_eq!(to_vec(c), to_vec(t), "{what}: the same products, the same bits");
+            }
+            for rows in [vec![0i64, 3, 4, 17, 29], vec![], (0..30).collect()] {
+                let cpu = sac.critics[1].action_gradient_cpu(&pass, &rows, -1.0 / 30.0, 4);
+                let torch = sac.critics[1].action_gradient_torch(&pass, &rows, -1.0 / 30.0, 4);
+                assert_eq!(cpu.size(), [rows.len() as i64, acts as i64]);
+                let (cpu, torch) = (to_vec(&cpu), to_vec(&torch));
+                for (i, (p, q)) in cpu.iter().zip(&torch).enumerate() {
+                    assert!((p - q).abs() <= 1e-5 * q.abs().max(1e-3), "dL/da[{i}] at {hidden:?}: {p} by the loops vs {q} by torch");
+                }
+            }
+        }
+        let d: Vec<f32> = (0..64).map(|_| rng.standard_normal() as f32).collect();
+        let w: Vec<Vec<f32>> = (0..4).map(|_| (0..64).map(|_| rng.standard_normal() as f32).collect()).collect();
+        let w = std::array::from_fn(|j| &w[j][..]);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            assert_eq!(unsafe { lane_sums_avx2(&d, w) }, lane_sums_portable(&d, w), "AVX2 and portable lane sums differ");
         }
     }
 
