@@ -54,20 +54,27 @@ fn main() -> anyhow::Result<()> {
         let b = replay.sample(256, device);
         sac.update(&b, None);
     }
-    // Blocks of updates, then of the products alone, then of the peer: this machine's speed can
-    // drift within minutes, so each side reports its median block and its best block, and the
-    // ratios are taken block against block (best against best, median against median).
+    // Blocks of updates, then of the products alone, then of the peer, then updates again: this
+    // machine's speed can drift within minutes, so our blocks bracket the peer's (both runs
+    // pooled), each side reports its median block and its best block, and the ratios are taken
+    // block against block (best against best, median against median).
     let block = (updates / BLOCKS).max(1);
-    let ours = Rates::of((0..BLOCKS).map(|_| {
-        let t0 = Instant::now();
-        for _ in 0..block {
-            let b = replay.sample(256, device);
-            sac.update(&b, None);
-        }
-        block as f64 / t0.elapsed().as_secs_f64()
-    }));
+    let mut run_ours = || -> Vec<f64> {
+        (0..BLOCKS)
+            .map(|_| {
+                let t0 = Instant::now();
+                for _ in 0..block {
+                    let b = replay.sample(256, device);
+                    sac.update(&b, None);
+                }
+                block as f64 / t0.elapsed().as_secs_f64()
+            })
+            .collect()
+    };
+    let first = run_ours();
     println!("{} on {device_name}, {threads} threads, batch 256, ({hidden}, {hidden}) networks, {BLOCKS} blocks of {block} updates", task.id());
-    println!("AERL SAC  {ours}");
+    let ours = Rates::of(first.iter().copied());
+    println!("AERL SAC  {ours} (before the peer)");
     // The floor and the machine's throughput: torch's own threads, as many as the update had.
     tch::set_num_threads(threads);
     let products = update_products(&layout, 256);
@@ -92,6 +99,12 @@ fn main() -> anyhow::Result<()> {
     let sb3 = String::from_utf8_lossy(&out.stdout);
     let sb3 = Rates::of(sb3.split_whitespace().map(|r| r.parse::<f64>()).collect::<Result<Vec<_>, _>>()?);
     println!("SB3 SAC   {sb3}");
+    // The learner's own setting again: torch single-threaded, the halves on the lanes.
+    tch::set_num_threads(1);
+    let second = run_ours();
+    println!("AERL SAC  {} (after the peer)", Rates::of(second.iter().copied()));
+    let ours = Rates::of(first.into_iter().chain(second));
+    println!("AERL SAC  {ours} (both runs)");
     println!("ratio     {:>8.2}x (median blocks), {:.2}x (best blocks)", ours.median / sb3.median, ours.best / sb3.best);
     Ok(())
 }
