@@ -550,11 +550,13 @@ fn join<A, B: Send + 'static>(lane: Option<&Lane>, a: impl FnOnce() -> A, b: imp
 fn action_rows(rows: &[i64], width: usize, h1: &[f32], dz1: &mut [f32], w_a: &[f32], out: &mut [f32]) {
     let acts = w_a.len() / width;
     let whole = width - width % 8;
+    // Four actions' weight rows at a time (the last group repeats its last row where it is
+    // short), the same for every batch row.
+    let groups: Vec<(usize, [&[f32]; 4])> =
+        (0..acts).step_by(4).map(|k0| (k0, std::array::from_fn(|j| &w_a[(k0 + j).min(acts - 1) * width..][..width]))).collect();
     for ((d, &b), out) in dz1.chunks_exact_mut(width).zip(rows).zip(out.chunks_exact_mut(acts)) {
         relu_mask(d, &h1[b as usize * width..][..width]);
-        // Four actions at a time (the last group repeats its last row where it is short).
-        for k0 in (0..acts).step_by(4) {
-            let w: [&[f32]; 4] = std::array::from_fn(|j| &w_a[(k0 + j).min(acts - 1) * width..][..width]);
+        for &(k0, w) in &groups {
             let acc = lane_sums(&d[..whole], w.map(|w| &w[..whole]));
             for (j, o) in out[k0..acts.min(k0 + 4)].iter_mut().enumerate() {
                 let (a, tail) = (&acc[j], d[whole..].iter().zip(&w[j][whole..]).fold(0.0, |s, (d, w)| s + d * w));
