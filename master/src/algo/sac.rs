@@ -346,10 +346,8 @@ impl Critic {
     /// `Q(s, a)` `[B]` for inputs `x = [s, a]` `[B, in]`, and the activations for the backward.
     fn forward(&self, x: &Tensor) -> (Tensor, CriticPass) {
         let p = &self.p;
-        let mut h1 = p[1].addmm(x, &p[0]);
-        let _ = h1.relu_();
-        let mut h2 = p[3].addmm(&h1, &p[2]);
-        let _ = h2.relu_();
+        let h1 = linear_relu(x, &p[0], &p[1]);
+        let h2 = linear_relu(&h1, &p[2], &p[3]);
         (p[5].addmm(&h2, &p[4]).squeeze_dim(-1), CriticPass { h1, h2 })
     }
 
@@ -478,6 +476,12 @@ impl Lane {
         std::thread::Builder::new()
             .name("sac-lane".into())
             .spawn(move || {
+                // OpenMP's and MKL's thread counts are per thread: without this, a product
+                // that reaches MKL before any other torch operation on this thread runs on the
+                // default count, starting a team of OpenMP threads that then also slows every
+                // later parallel region in the process (libgomp stops spinning once it
+                // manages more threads than there are cores).
+                tch::set_num_threads(1);
                 while let Ok(half) = Lane::wait(&queue) {
                     // Empty when the learner's thread took it back (see `join`).
                     let job = half.lock().expect("a half is never taken mid-panic").take();
@@ -617,6 +621,30 @@ unsafe fn lane_sums_avx2(d: &[f32], w: [&[f32]; 4]) -> [[f32; 8]; 4] {
     acc
 }
 
+/// `relu(x w + b)` for a bias `b` of as many values as the output's columns: on the CPU, torch's
+/// product alone and then the bias and the ReLU in one pass over its output (torch's `addmm`
+/// first copies the bias into the output, and its ReLU is a pass of its own); else by torch.
+fn linear_relu(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
+    if !on_cpu(&[x, w, b]) {
+        let mut h = b.addmm(x, w);
+        let _ = h.relu_();
+        return h;
+    }
+    let h = x.mm(w);
+    let (rows, width) = h.size2().unwrap();
+    let (rows, width) = (rows as usize, width as usize);
+    // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`): `h` new, `b` only read.
+    let (z, b) = unsafe { (cpu_f32(&h, 0, rows * width), &*cpu_f32(b, 0, width)) };
+    for row in z.chunks_exact_mut(width) {
+        for (z, &b) in row.iter_mut().zip(b) {
+            let s = *z + b;
+            // `max(s, 0)` as a mask, keeping a NaN as torch's ReLU does.
+            *z = f32::from_bits(s.to_bits() & ((s < 0.0) as u32).wrapping_sub(1));
+        }
+    }
+    h
+}
+
 /// `dL/dz = dL/dh * [h > 0]` through `h = relu(z)`: on the CPU in place over `dh` (a tensor of
 /// the caller's own), else by torch.
 fn relu_backward(dh: Tensor, h: &Tensor) -> Tensor {
@@ -634,15 +662,23 @@ fn relu_backward(dh: Tensor, h: &Tensor) -> Tensor {
 /// `out_i = c w_i [h_i > 0]`: a row of `dL/dz2 = dL/dQ w3^T` through the ReLU at `h2`.
 fn masked_scale(out: &mut [f32], h: &[f32], w: &[f32], c: f32) {
     for ((o, &h), &w) in out.iter_mut().zip(h).zip(w) {
-        *o = if h > 0.0 { c * w } else { 0.0 };
+        *o = where_positive(h, c * w);
     }
 }
 
 /// `d_i = d_i [h_i > 0]`, in place.
 fn relu_mask(d: &mut [f32], h: &[f32]) {
     for (d, &h) in d.iter_mut().zip(h) {
-        *d = if h > 0.0 { *d } else { 0.0 };
+        *d = where_positive(h, *d);
     }
+}
+
+/// `x` where `h > 0`, else `+0.0`, as a bit mask rather than a branch: a ReLU's pattern is
+/// close to random, so a branch mispredicts on about every other value, and the mask
+/// vectorises.
+#[inline(always)]
+fn where_positive(h: f32, x: f32) -> f32 {
+    f32::from_bits(x.to_bits() & ((h > 0.0) as u32).wrapping_neg())
 }
 
 /// `D(phi_RL, phi_best)` of the actor's individual part `phi_RL`: Eq. 7 (`kappa ||phi_RL -
@@ -792,10 +828,8 @@ impl Sac {
     /// The actor's layers on `obs` (`nn.Linear`: `y = x W^T + b`). Views in flat order: fc1
     /// (w, b), fc2, mean, log_std.
     fn actor_pass(p: &[Tensor], obs: &Tensor) -> ActorPass {
-        let mut h1 = p[1].addmm(obs, &p[0].tr());
-        let _ = h1.relu_();
-        let mut h2 = p[3].addmm(&h1, &p[2].tr());
-        let _ = h2.relu_();
+        let h1 = linear_relu(obs, &p[0].tr(), &p[1]);
+        let h2 = linear_relu(&h1, &p[2].tr(), &p[3]);
         // The heads as `W h2^T` (`[|A|, B]`, then transposed): torch's product with |A| rows is
         // faster than with |A| columns.
         let head = |w: &Tensor, b: &Tensor| b.unsqueeze(-1).addmm(w, &h2.tr()).tr().contiguous();
@@ -1536,6 +1570,30 @@ mod tests {
         let mut all = [loop_rows[0].clone(), loop_rows[1].clone()].concat();
         all.sort();
         assert_eq!(all, (0..rows).collect::<Vec<i64>>(), "the rows are a partition of the batch");
+    }
+
+    /// The CPU layer `relu(x w + b)` (torch's product, then bias and ReLU in one loop) is
+    /// torch's `addmm` and ReLU, to f32 rounding, with either bias shape, a transposed weight
+    /// and a NaN, which stays a NaN.
+    #[test]
+    fn the_cpu_layer_is_torchs_addmm_and_relu() {
+        let mut rng = NoiseRng::new(8);
+        let (rows, inputs, outputs) = (9, 7, 19);
+        let x = normal(&mut rng, &[rows, inputs]);
+        let _ = x.narrow(0, 2, 1).narrow(1, 3, 1).fill_(f64::NAN);
+        let w = normal(&mut rng, &[outputs, inputs]);
+        for b in [normal(&mut rng, &[outputs]), normal(&mut rng, &[1, outputs])] {
+            let got = to_vec(&linear_relu(&x, &w.tr(), &b));
+            // A leaf that needs its gradient forces the torch operations.
+            let want = to_vec(&linear_relu(&x, &w.tr(), &b.copy().set_requires_grad(true)).detach());
+            assert_eq!(got.len(), want.len());
+            for (i, (p, q)) in got.iter().zip(&want).enumerate() {
+                let same = if q.is_nan() { p.is_nan() } else { (p - q).abs() <= 2e-6 * q.abs().max(1.0) };
+                assert!(same, "value {i}: {p} by the loop vs {q} by torch");
+            }
+            assert!(want.contains(&0.0) && want.iter().any(|&v| v > 0.0), "some values clipped, some not");
+            assert_eq!(got.iter().filter(|v| v.is_nan()).count(), outputs as usize, "the NaN's row is NaN");
+        }
     }
 
     /// The critic's CPU loops are the torch operations (to f32 rounding): the fit's loss,
