@@ -293,6 +293,26 @@ impl ClippedQ {
     }
 }
 
+/// `y = r + gamma (1 - terminated) (min(q0, q1) - alpha logp)` per row, from the target critics'
+/// `q` at `(s', a')` and `logp = log pi(a'|s')`: on the CPU in one pass (in f32, torch's order of
+/// operations; a NaN in either `q` stays a NaN), else by torch operations.
+fn soft_target(batch: &Batch, [q0, q1]: [&Tensor; 2], logp: &Tensor, gamma: f64, alpha: f64) -> Tensor {
+    let (r, d) = (&batch.reward, &batch.terminated);
+    if !on_cpu(&[r, d, q0, q1, logp]) {
+        return r + (1.0 - d) * gamma * (q0.minimum(q1) - logp * alpha);
+    }
+    let n = q0.numel();
+    let y = Tensor::empty([n as i64], (Kind::Float, Device::Cpu));
+    // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`): `y` new, the rest only read.
+    let (out, r, d, q0, q1, logp) = unsafe { (cpu_f32(&y, 0, n), &*cpu_f32(r, 0, n), &*cpu_f32(d, 0, n), &*cpu_f32(q0, 0, n), &*cpu_f32(q1, 0, n), &*cpu_f32(logp, 0, n)) };
+    let (gamma, alpha) = (gamma as f32, alpha as f32);
+    for b in 0..n {
+        let q = if q1[b] < q0[b] || q1[b].is_nan() { q1[b] } else { q0[b] };
+        out[b] = r[b] + (1.0 - d[b]) * gamma * (q - logp[b] * alpha);
+    }
+    y
+}
+
 /// A tensor like `like` (`[B, n]`) whose rows `rows_j` are the rows of `values_j`, the pairs'
 /// rows a partition of `0..B`: on the CPU by a loop, else by torch's `index_copy`.
 fn scatter_rows(like: &Tensor, parts: [(&[i64], &Tensor); 2]) -> Tensor {
@@ -887,7 +907,7 @@ impl Sac {
         let x = Tensor::cat(&[&batch.next_obs, &next.a], 1);
         let (target, xc) = (self.targets[1].handle(), x.shallow_clone());
         let (q0, q1) = join(self.lane.as_ref(), || self.targets[0].forward(&x).0, move || target.forward(&xc).0);
-        &batch.reward + (1.0 - &batch.terminated) * self.params.gamma * (q0.minimum(&q1) - &next.logp * alpha)
+        soft_target(batch, [&q0, &q1], &next.logp, self.params.gamma, alpha)
     }
 
     /// The critics' step, one critic per lane: critic `j`'s half of the critic loss `1/2 sum_j
@@ -1570,6 +1590,23 @@ mod tests {
         let mut all = [loop_rows[0].clone(), loop_rows[1].clone()].concat();
         all.sort();
         assert_eq!(all, (0..rows).collect::<Vec<i64>>(), "the rows are a partition of the batch");
+        // The critics' target, with terminal rows and a NaN in each critic.
+        let layout = PolicyLayout { obs_dim: 3, act_dim: dims as usize, hidden: [8, 8] };
+        let batch = random_batch(&layout, rows, &mut rng);
+        let _ = q0.narrow(0, 5, 1).fill_(f64::NAN);
+        let _ = q1.narrow(0, 6, 1).fill_(f64::NAN);
+        let y = to_vec(&soft_target(&batch, [&q0, &q1], &cpu.logp, 0.99, 0.2));
+        assert_loop_is_torch("y", &y, &to_vec(&soft_target(&batch, [&q0.copy().set_requires_grad(true), &q1], &cpu.logp, 0.99, 0.2).detach()));
+        assert!(y[5].is_nan() && y[6].is_nan(), "a NaN in either critic gives a NaN target");
+    }
+
+    /// `got` (by a CPU loop) is `want` (by torch operations) to f32 rounding, NaN where it is NaN.
+    fn assert_loop_is_torch(what: &str, got: &[f32], want: &[f32]) {
+        assert_eq!(got.len(), want.len(), "{what}: as many values");
+        for (i, (p, q)) in got.iter().zip(want).enumerate() {
+            let same = if q.is_nan() { p.is_nan() } else { (p - q).abs() <= 2e-6 * q.abs().max(1.0) };
+            assert!(same, "{what}[{i}]: {p} by the loop vs {q} by torch");
+        }
     }
 
     /// The CPU layer `relu(x w + b)` (torch's product, then bias and ReLU in one loop) is
@@ -1586,11 +1623,7 @@ mod tests {
             let got = to_vec(&linear_relu(&x, &w.tr(), &b));
             // A leaf that needs its gradient forces the torch operations.
             let want = to_vec(&linear_relu(&x, &w.tr(), &b.copy().set_requires_grad(true)).detach());
-            assert_eq!(got.len(), want.len());
-            for (i, (p, q)) in got.iter().zip(&want).enumerate() {
-                let same = if q.is_nan() { p.is_nan() } else { (p - q).abs() <= 2e-6 * q.abs().max(1.0) };
-                assert!(same, "value {i}: {p} by the loop vs {q} by torch");
-            }
+            assert_loop_is_torch("relu(x w + b)", &got, &want);
             assert!(want.contains(&0.0) && want.iter().any(|&v| v > 0.0), "some values clipped, some not");
             assert_eq!(got.iter().filter(|v| v.is_nan()).count(), outputs as usize, "the NaN's row is NaN");
         }
