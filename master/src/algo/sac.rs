@@ -319,17 +319,19 @@ fn scatter_rows(like: &Tensor, parts: [(&[i64], &Tensor); 2]) -> Tensor {
     if !on_cpu(&[like, parts[0].1, parts[1].1]) {
         return parts.iter().fold(like.zeros_like(), |t, (rows, values)| t.index_copy(0, &Tensor::from_slice(rows).to_device(like.device()), values));
     }
-    let (batch, width) = like.size2().expect("a [B, n] tensor");
-    let mut out = vec![0f32; (batch * width) as usize];
+    let scattered = like.zeros_like();
+    let w = like.size2().expect("a [B, n] tensor").1 as usize;
+    // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`): `scattered` new, `values` only
+    // read.
+    let out = unsafe { cpu_f32(&scattered, 0, scattered.numel()) };
     for (rows, values) in parts {
-        let w = width as usize;
-        // SAFETY: a contiguous f32 CPU tensor (checked in `cpu_f32`), only read.
+        // SAFETY: as above.
         let v = unsafe { &*cpu_f32(values, 0, values.numel()) };
         for (r, &b) in rows.iter().enumerate() {
             out[b as usize * w..][..w].copy_from_slice(&v[r * w..][..w]);
         }
     }
-    Tensor::from_slice(&out).view([batch, width])
+    scattered
 }
 
 /// Whether `tensors` are CPU tensors outside autograd (for the one-pass CPU loops).
@@ -658,8 +660,8 @@ fn linear_relu(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
     for row in z.chunks_exact_mut(width) {
         for (z, &b) in row.iter_mut().zip(b) {
             let s = *z + b;
-            // `max(s, 0)` as a mask, keeping a NaN as torch's ReLU does.
-            *z = f32::from_bits(s.to_bits() & ((s < 0.0) as u32).wrapping_sub(1));
+            // `max(s, 0)`, keeping a NaN as torch's ReLU does.
+            *z = keep_if(!(s < 0.0), s);
         }
     }
     h
@@ -693,12 +695,17 @@ fn relu_mask(d: &mut [f32], h: &[f32]) {
     }
 }
 
-/// `x` where `h > 0`, else `+0.0`, as a bit mask rather than a branch: a ReLU's pattern is
-/// close to random, so a branch mispredicts on about every other value, and the mask
-/// vectorises.
+/// `x` where `h > 0`, else `+0.0`.
 #[inline(always)]
 fn where_positive(h: f32, x: f32) -> f32 {
-    f32::from_bits(x.to_bits() & ((h > 0.0) as u32).wrapping_neg())
+    keep_if(h > 0.0, x)
+}
+
+/// `x` if `keep`, else `+0.0`, as a bit mask rather than a branch: a ReLU's pattern is close to
+/// random, so a branch mispredicts on about every other value, and the mask vectorises.
+#[inline(always)]
+fn keep_if(keep: bool, x: f32) -> f32 {
+    f32::from_bits(x.to_bits() & (keep as u32).wrapping_neg())
 }
 
 /// `D(phi_RL, phi_best)` of the actor's individual part `phi_RL`: Eq. 7 (`kappa ||phi_RL -
