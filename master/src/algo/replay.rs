@@ -7,16 +7,15 @@ use tch::{Device, Tensor};
 
 use crate::algo::sac::Batch;
 
-/// A fixed-capacity ring of transitions.
+/// A fixed-capacity ring of transitions, each slot one row `[s | a | s' | r | terminated]`: a
+/// minibatch's rows are random slots of a buffer far larger than the caches, and a row read
+/// whole costs three or four cache lines where five separate arrays cost seven.
 pub struct Replay {
     capacity: usize,
     obs_dim: usize,
     act_dim: usize,
-    obs: Vec<f32>,
-    act: Vec<f32>,
-    reward: Vec<f32>,
-    next_obs: Vec<f32>,
-    terminated: Vec<f32>,
+    /// `capacity` rows of [`Replay::width`] values.
+    rows: Vec<f32>,
     /// Next slot to write.
     pos: usize,
     /// Transitions held (<= capacity).
@@ -24,23 +23,26 @@ pub struct Replay {
     rng: NoiseRng,
 }
 
+/// How many rows ahead of the one it copies [`Replay::sample`] asks for a row's cache lines:
+/// enough misses in flight to hide the memory's latency, few enough for the core to track.
+const PREFETCH_AHEAD: usize = 8;
+
 impl Replay {
     /// An empty buffer of `capacity` transitions, sampling from the stream of `seed`.
     pub fn new(capacity: usize, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
         assert!(capacity > 0, "replay capacity must be positive");
-        Replay {
-            capacity,
-            obs_dim,
-            act_dim,
-            obs: vec![0.0; capacity * obs_dim],
-            act: vec![0.0; capacity * act_dim],
-            reward: vec![0.0; capacity],
-            next_obs: vec![0.0; capacity * obs_dim],
-            terminated: vec![0.0; capacity],
-            pos: 0,
-            len: 0,
-            rng: NoiseRng::new(seed),
-        }
+        Replay { capacity, obs_dim, act_dim, rows: vec![0.0; capacity * (2 * obs_dim + act_dim + 2)], pos: 0, len: 0, rng: NoiseRng::new(seed) }
+    }
+
+    /// Values in a slot's row.
+    fn width(&self) -> usize {
+        2 * self.obs_dim + self.act_dim + 2
+    }
+
+    /// Slot `i`'s row.
+    fn row(&self, i: usize) -> &[f32] {
+        let w = self.width();
+        &self.rows[i * w..(i + 1) * w]
     }
 
     /// Transitions held.
@@ -56,15 +58,23 @@ impl Replay {
     /// The buffer's contents (the filled part, in slot order) and sampling stream, for a checkpoint.
     pub fn state(&self) -> ReplayState {
         let (o, a, n) = (self.obs_dim, self.act_dim, self.len);
-        let held = Transitions {
+        let mut held = Transitions {
             obs_dim: o,
             act_dim: a,
-            obs: self.obs[..n * o].to_vec(),
-            act: self.act[..n * a].to_vec(),
-            reward: self.reward[..n].to_vec(),
-            next_obs: self.next_obs[..n * o].to_vec(),
-            terminated: self.terminated[..n].iter().map(|&t| t == 1.0).collect(),
+            obs: Vec::with_capacity(n * o),
+            act: Vec::with_capacity(n * a),
+            reward: Vec::with_capacity(n),
+            next_obs: Vec::with_capacity(n * o),
+            terminated: Vec::with_capacity(n),
         };
+        for i in 0..n {
+            let row = self.row(i);
+            held.obs.extend_from_slice(&row[..o]);
+            held.act.extend_from_slice(&row[o..o + a]);
+            held.next_obs.extend_from_slice(&row[o + a..2 * o + a]);
+            held.reward.push(row[2 * o + a]);
+            held.terminated.push(row[2 * o + a + 1] == 1.0);
+        }
         ReplayState { capacity: self.capacity, held, pos: self.pos, rng: self.rng.clone() }
     }
 
@@ -87,36 +97,61 @@ impl Replay {
     /// Appends an episode's transitions, overwriting the oldest when full.
     pub fn push(&mut self, t: &Transitions) {
         assert!(t.obs_dim == self.obs_dim && t.act_dim == self.act_dim, "transitions of another task");
-        let (o, a) = (self.obs_dim, self.act_dim);
+        let (o, a, w) = (self.obs_dim, self.act_dim, self.width());
         for k in 0..t.len() {
-            let i = self.pos;
-            self.obs[i * o..(i + 1) * o].copy_from_slice(&t.obs[k * o..(k + 1) * o]);
-            self.act[i * a..(i + 1) * a].copy_from_slice(&t.act[k * a..(k + 1) * a]);
-            self.next_obs[i * o..(i + 1) * o].copy_from_slice(&t.next_obs[k * o..(k + 1) * o]);
-            self.reward[i] = t.reward[k];
-            self.terminated[i] = if t.terminated[k] { 1.0 } else { 0.0 };
+            let row = &mut self.rows[self.pos * w..(self.pos + 1) * w];
+            row[..o].copy_from_slice(&t.obs[k * o..(k + 1) * o]);
+            row[o..o + a].copy_from_slice(&t.act[k * a..(k + 1) * a]);
+            row[o + a..2 * o + a].copy_from_slice(&t.next_obs[k * o..(k + 1) * o]);
+            row[2 * o + a] = t.reward[k];
+            row[2 * o + a + 1] = if t.terminated[k] { 1.0 } else { 0.0 };
             self.pos = (self.pos + 1) % self.capacity;
             self.len = (self.len + 1).min(self.capacity);
         }
     }
 
-    /// A uniform minibatch of `size` transitions (with replacement), as tensors on `device`.
+    /// A uniform minibatch of `size` transitions (with replacement), as tensors on `device`. The
+    /// slots are drawn first, then copied with each row's cache lines asked for
+    /// [`PREFETCH_AHEAD`] rows before it is copied.
     pub fn sample(&mut self, size: usize, device: Device) -> Batch {
         assert!(self.len > 0, "cannot sample an empty replay buffer");
+        let slots: Vec<usize> = (0..size).map(|_| (self.rng.uniform() * self.len as f64) as usize).collect();
+        for &i in slots.iter().take(PREFETCH_AHEAD) {
+            self.prefetch(i);
+        }
         let (o, a) = (self.obs_dim, self.act_dim);
         let (mut obs, mut act, mut next) = (Vec::with_capacity(size * o), Vec::with_capacity(size * a), Vec::with_capacity(size * o));
         let (mut rew, mut term) = (Vec::with_capacity(size), Vec::with_capacity(size));
-        for _ in 0..size {
-            let i = (self.rng.uniform() * self.len as f64) as usize;
-            obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
-            act.extend_from_slice(&self.act[i * a..(i + 1) * a]);
-            next.extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
-            rew.push(self.reward[i]);
-            term.push(self.terminated[i]);
+        for (k, &i) in slots.iter().enumerate() {
+            if let Some(&ahead) = slots.get(k + PREFETCH_AHEAD) {
+                self.prefetch(ahead);
+            }
+            let row = self.row(i);
+            obs.extend_from_slice(&row[..o]);
+            act.extend_from_slice(&row[o..o + a]);
+            next.extend_from_slice(&row[o + a..2 * o + a]);
+            rew.push(row[2 * o + a]);
+            term.push(row[2 * o + a + 1]);
         }
         let t = |v: &[f32], w: usize| Tensor::from_slice(v).view([size as i64, w as i64]).to_device(device);
         let col = |v: &[f32]| Tensor::from_slice(v).to_device(device);
         Batch { obs: t(&obs, o), act: t(&act, a), reward: col(&rew), next_obs: t(&next, o), terminated: col(&term) }
+    }
+
+    /// Asks the CPU to bring slot `i`'s row into its caches (a hint: no effect on any value).
+    #[inline]
+    fn prefetch(&self, i: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let row = self.row(i);
+            // One hint per 64-byte line the row touches, the last line included.
+            let (first, last) = (row.as_ptr() as usize / 64, (row.as_ptr() as usize + 4 * row.len() - 1) / 64);
+            for line in first..=last {
+                // SAFETY: a prefetch only hints; the address lies within the row (its first
+                // line's start clamped to the row's first value).
+                unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((line * 64).max(row.as_ptr() as usize) as *const i8) };
+            }
+        }
     }
 }
 
@@ -153,7 +188,7 @@ mod tests {
         r.push(&episode(4, 100.0));
         assert_eq!(r.len(), 5);
         // Slots now hold rewards 102, 103, 2, 100, 101 (positions 0..5).
-        let mut held: Vec<f32> = r.reward.clone();
+        let mut held: Vec<f32> = r.state().held.reward;
         held.sort_by(f32::total_cmp);
         assert_eq!(held, vec![2.0, 100.0, 101.0, 102.0, 103.0]);
         let a = r.sample(64, Device::Cpu);
@@ -169,5 +204,32 @@ mod tests {
         for (t, r) in term.iter().zip(&rew) {
             assert_eq!(*t == 1.0, *r == 2.0 || *r == 103.0);
         }
+        // And the states: transition k of the episode from `start` has s = (start + 2k, start +
+        // 2k + 1), s' = s + 2, and reward start + k.
+        let (obs, next) = (Vec::<f32>::try_from(&a.obs.view([-1])).unwrap(), Vec::<f32>::try_from(&a.next_obs.view([-1])).unwrap());
+        for (row, &r) in rew.iter().enumerate() {
+            let start = if r >= 100.0 { 100.0 } else { 0.0 };
+            let s0 = start + 2.0 * (r - start);
+            assert_eq!(&obs[2 * row..2 * row + 2], &[s0, s0 + 1.0], "s of row {row}");
+            assert_eq!(&next[2 * row..2 * row + 2], &[s0 + 2.0, s0 + 3.0], "s' of row {row}");
+        }
+    }
+
+    /// A buffer restored from its checkpointed state holds the same transitions in the same
+    /// slots, writes its next slot where the original would, and samples what it would.
+    #[test]
+    fn a_restored_buffer_continues_the_original() {
+        let mut r = Replay::new(5, 2, 1, 3);
+        r.push(&episode(3, 0.0));
+        r.push(&episode(4, 100.0));
+        let _ = r.sample(7, Device::Cpu);
+        let mut restored = Replay::from_state(r.state()).unwrap();
+        assert_eq!(restored.state(), r.state());
+        for b in [&mut r, &mut restored] {
+            b.push(&episode(1, 50.0));
+        }
+        assert_eq!(restored.state(), r.state());
+        let rewards = |b: &mut Replay| Vec::<f32>::try_from(&b.sample(32, Device::Cpu).reward).unwrap();
+        assert_eq!(rewards(&mut restored), rewards(&mut r));
     }
 }

@@ -15,8 +15,9 @@
 //!   row's through its minimum critic alone);
 //! - on the CPU, torch runs single-threaded and the update splits into halves that run on two
 //!   threads ([`join`]): the actor on `s` and `s'`, the two target critics, each critic's fit,
-//!   step and forward at the actor's sample, each critic's `dQ/da`, two products of the actor's
-//!   backward, the two halves of the actor's Adam step.
+//!   step and forward at the actor's sample, each critic's `dQ/da` and the actor's backward from
+//!   it down to fc2 on the rows where that critic is the minimum, two products of the rest of the
+//!   actor's backward, the two halves of the actor's Adam step.
 
 use std::sync::{Arc, Mutex, mpsc};
 
@@ -234,27 +235,183 @@ impl Squashed {
     /// The actor loss's gradient at the sample's pre-squash `u` and raw `log_std`, from `dL/da`
     /// (through the critics): `dL/du = dL/da (1 - a^2) + c 2a` with `c = alpha / B`
     /// (`d log pi/du = 2 tanh(u)`: the Gaussian term does not depend on `u` given `eps`), `dL/dmean
-    /// = dL/du`, and `dL/dlog_std = (dL/du std eps - c)` where the clamp passes. On the CPU in one
-    /// pass, else in torch operations.
+    /// = dL/du`, and `dL/dlog_std = (dL/du std eps - c)` where the clamp passes. In torch
+    /// operations; on the CPU, [`HeadRows`] takes it row by row on each lane.
     fn backward(&self, da: &Tensor, c: f64) -> (Tensor, Tensor) {
-        if !on_cpu(&[da, &self.a]) {
-            let du = da * (1.0 - self.a.square()) + &self.a * (2.0 * c);
-            let dlog_std = (&du * &self.noise - c) * &self.inside;
-            return (du, dlog_std);
-        }
-        let n = self.a.numel();
-        let [du, dlog_std] = [(); 2].map(|_| self.a.empty_like());
-        let c = c as f32;
-        // SAFETY: contiguous f32 CPU tensors of this thread; the outputs are new, the inputs read.
-        let (da, a, noise, inside, out_du, out_dlog_std) = unsafe {
-            (&*cpu_f32(da, 0, n), &*cpu_f32(&self.a, 0, n), &*cpu_f32(&self.noise, 0, n), &*cpu_f32(&self.inside, 0, n), cpu_f32(&du, 0, n), cpu_f32(&dlog_std, 0, n))
-        };
-        for k in 0..n {
-            let du = da[k] * (1.0 - a[k] * a[k]) + a[k] * (2.0 * c);
-            out_du[k] = du;
-            out_dlog_std[k] = (du * noise[k] - c) * inside[k];
-        }
+        let du = da * (1.0 - self.a.square()) + &self.a * (2.0 * c);
+        let dlog_std = (&du * &self.noise - c) * &self.inside;
         (du, dlog_std)
+    }
+
+    /// Another handle on the same tensors, for another thread.
+    fn handle(&self) -> Self {
+        Squashed { a: self.a.shallow_clone(), logp: self.logp.shallow_clone(), noise: self.noise.shallow_clone(), inside: self.inside.shallow_clone() }
+    }
+}
+
+/// The actor's backward from `dL/da` down to fc2's output on the CPU, a batch row at a time so
+/// that each lane takes the rows of its own critic's `dQ/da`: per row, [`Squashed::backward`],
+/// then `dL/dz2 = [dL/dmean, dL/dlog_std] [W_mean; W_log_std] [h2 > 0]` through both heads. It
+/// fills rows of `du`, `dlog_std` (`[B, |A|]`) and `dz2` (`[B, H2]`), tensors of its own that
+/// both lanes write at once, each its own rows.
+struct HeadRows {
+    sample: Squashed,
+    /// The heads' weights `[|A|, H2]` each, and fc2's output `h2` `[B, H2]`.
+    w_mean: Tensor,
+    w_log_std: Tensor,
+    h2: Tensor,
+    du: SharedRows,
+    dlog_std: SharedRows,
+    dz2: SharedRows,
+}
+
+impl HeadRows {
+    fn new(sample: &Squashed, w_mean: &Tensor, w_log_std: &Tensor, h2: &Tensor) -> Self {
+        let rows = |t: &Tensor| SharedRows::new(t.empty_like());
+        let (du, dlog_std, dz2) = (rows(&sample.a), rows(&sample.a), rows(h2));
+        HeadRows { sample: sample.handle(), w_mean: w_mean.shallow_clone(), w_log_std: w_log_std.shallow_clone(), h2: h2.shallow_clone(), du, dlog_std, dz2 }
+    }
+
+    /// Another handle on the same tensors, for the other lane.
+    fn handle(&self) -> Self {
+        let h = |t: &Tensor| t.shallow_clone();
+        HeadRows {
+            sample: self.sample.handle(),
+            w_mean: h(&self.w_mean),
+            w_log_std: h(&self.w_log_std),
+            h2: h(&self.h2),
+            du: self.du.handle(),
+            dlog_std: self.dlog_std.handle(),
+            dz2: self.dz2.handle(),
+        }
+    }
+
+    /// Fills batch rows `rows` from `da` (`[rows.len(), |A|]`, in `rows`' order), with `c =
+    /// alpha / B`. The sums over the heads' `2|A|` rows run in one fixed order (the mean head's,
+    /// then the log-std head's; a product, then a sum), so every row's bits are the same on any
+    /// lane and CPU.
+    ///
+    /// # Safety
+    /// No other thread writes these rows, or reads them, while it runs.
+    unsafe fn fill(&self, rows: &[i64], da: &Tensor, c: f32) {
+        let (batch, acts) = self.sample.a.size2().expect("a [B, |A|] sample");
+        let (batch, acts, width) = (batch as usize, acts as usize, self.dz2.width);
+        // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`), only read here and by the
+        // other lane.
+        let (da, a, noise, inside, w_mean, w_log_std, h2) = unsafe {
+            let s = &self.sample;
+            let n = batch * acts;
+            (
+                &*cpu_f32(da, 0, rows.len() * acts),
+                &*cpu_f32(&s.a, 0, n),
+                &*cpu_f32(&s.noise, 0, n),
+                &*cpu_f32(&s.inside, 0, n),
+                &*cpu_f32(&self.w_mean, 0, acts * width),
+                &*cpu_f32(&self.w_log_std, 0, acts * width),
+                &*cpu_f32(&self.h2, 0, batch * width),
+            )
+        };
+        let heads: Vec<&[f32]> = w_mean.chunks_exact(width).chain(w_log_std.chunks_exact(width)).collect();
+        let mut g = vec![0f32; 2 * acts];
+        for (da, &b) in da.chunks_exact(acts).zip(rows) {
+            let b = b as usize;
+            for k in 0..acts {
+                let i = b * acts + k;
+                let du = da[k] * (1.0 - a[i] * a[i]) + a[i] * (2.0 * c);
+                g[k] = du;
+                g[acts + k] = (du * noise[i] - c) * inside[i];
+            }
+            // SAFETY: row `b` is this call's alone (the caller's promise).
+            let (du, dlog_std, dz2) = unsafe { (self.du.row(b), self.dlog_std.row(b), self.dz2.row(b)) };
+            du.copy_from_slice(&g[..acts]);
+            dlog_std.copy_from_slice(&g[acts..]);
+            head_row(&g, &heads, &h2[b * width..][..width], dz2);
+        }
+    }
+
+    /// `(du, dlog_std, dz2)`, once every row is filled.
+    fn into_tensors(self) -> (Tensor, Tensor, Tensor) {
+        (self.du.tensor, self.dlog_std.tensor, self.dz2.tensor)
+    }
+}
+
+/// `out_i = [h_i > 0] sum_k g_k w_k[i]` over the heads' rows `w_k` in `k` order, sixteen columns
+/// at a time in registers: by AVX2 where the CPU has it, else by the baseline's vector unit, the
+/// same operations in the same order (no fused multiply-add), so the same bits.
+fn head_row(g: &[f32], w: &[&[f32]], h: &[f32], out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2.
+        return unsafe { head_row_avx2(g, w, h, out) };
+    }
+    head_row_values(g, w, h, out)
+}
+
+/// [`head_row`]'s arithmetic, written once for both vector units.
+#[inline(always)]
+fn head_row_values(g: &[f32], w: &[&[f32]], h: &[f32], out: &mut [f32]) {
+    const C: usize = 16;
+    let whole = out.len() - out.len() % C;
+    for c in (0..whole).step_by(C) {
+        let mut acc = [0f32; C];
+        for (&g, w) in g.iter().zip(w) {
+            for (a, &w) in acc.iter_mut().zip(&w[c..c + C]) {
+                *a += g * w;
+            }
+        }
+        for ((o, a), &h) in out[c..c + C].iter_mut().zip(acc).zip(&h[c..c + C]) {
+            *o = where_positive(h, a);
+        }
+    }
+    for i in whole..out.len() {
+        out[i] = where_positive(h[i], g.iter().zip(w).fold(0.0, |a, (&g, w)| a + g * w[i]));
+    }
+}
+
+/// [`head_row_values`] in AVX2's 8-wide vectors.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn head_row_avx2(g: &[f32], w: &[&[f32]], h: &[f32], out: &mut [f32]) {
+    head_row_values(g, w, h, out)
+}
+
+/// A contiguous `[rows, width]` f32 CPU tensor whose rows two threads fill at the same time, each
+/// its own: a row at a time, so that neither holds a reference to the other's rows.
+struct SharedRows {
+    tensor: Tensor,
+    ptr: *mut f32,
+    rows: usize,
+    width: usize,
+}
+
+// SAFETY: the pointer is into `tensor`'s storage, which the handle keeps alive; `row`'s callers
+// keep the threads to rows of their own.
+unsafe impl Send for SharedRows {}
+
+impl SharedRows {
+    fn new(tensor: Tensor) -> Self {
+        let (rows, width) = tensor.size2().expect("a [rows, width] tensor");
+        let (rows, width) = (rows as usize, width as usize);
+        // SAFETY: the slice is dropped at once; only the pointer is kept.
+        let ptr = unsafe { cpu_f32(&tensor, 0, rows * width).as_mut_ptr() };
+        SharedRows { tensor, ptr, rows, width }
+    }
+
+    fn handle(&self) -> Self {
+        SharedRows { tensor: self.tensor.shallow_clone(), ..*self }
+    }
+
+    /// Row `r`.
+    ///
+    /// # Safety
+    /// No other thread touches row `r` while the slice lives.
+    unsafe fn row(&self, r: usize) -> &mut [f32] {
+        assert!(r < self.rows, "row {r} of {}", self.rows);
+        // SAFETY: in bounds (checked above) of the tensor's values, which live as long as `self`.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(r * self.width), self.width) }
     }
 }
 
@@ -314,24 +471,10 @@ fn soft_target(batch: &Batch, [q0, q1]: [&Tensor; 2], logp: &Tensor, gamma: f64,
 }
 
 /// A tensor like `like` (`[B, n]`) whose rows `rows_j` are the rows of `values_j`, the pairs'
-/// rows a partition of `0..B`: on the CPU by a loop, else by torch's `index_copy`.
+/// rows a partition of `0..B`, by torch's `index_copy` (on the CPU, [`HeadRows`] writes the rows
+/// in place).
 fn scatter_rows(like: &Tensor, parts: [(&[i64], &Tensor); 2]) -> Tensor {
-    if !on_cpu(&[like, parts[0].1, parts[1].1]) {
-        return parts.iter().fold(like.zeros_like(), |t, (rows, values)| t.index_copy(0, &Tensor::from_slice(rows).to_device(like.device()), values));
-    }
-    let scattered = like.zeros_like();
-    let w = like.size2().expect("a [B, n] tensor").1 as usize;
-    // SAFETY: contiguous f32 CPU tensors (checked in `cpu_f32`): `scattered` new, `values` only
-    // read.
-    let out = unsafe { cpu_f32(&scattered, 0, scattered.numel()) };
-    for (rows, values) in parts {
-        // SAFETY: as above.
-        let v = unsafe { &*cpu_f32(values, 0, values.numel()) };
-        for (r, &b) in rows.iter().enumerate() {
-            out[b as usize * w..][..w].copy_from_slice(&v[r * w..][..w]);
-        }
-    }
-    scattered
+    parts.iter().fold(like.zeros_like(), |t, (rows, values)| t.index_copy(0, &Tensor::from_slice(rows).to_device(like.device()), values))
 }
 
 /// Whether `tensors` are CPU tensors outside autograd (for the one-pass CPU loops).
@@ -743,10 +886,10 @@ pub struct Sac {
     targets: [Critic; 2],
     /// What each critic's step writes (views of the critic's, its optimizer's and the target's blocks).
     blocks: [CriticBlock; 2],
-    log_alpha: Params,
     actor_opt: FlatAdam,
     critic_opt: FlatAdam,
-    alpha_opt: FlatAdam,
+    /// `log_alpha` and its optimizer.
+    temperature: Temperature,
     /// `-|A|`.
     target_entropy: f64,
     /// Source of the actor's sampling noise `eps` (ours, not torch's global generator, so that
@@ -786,7 +929,6 @@ impl Sac {
         let actor = Params::new(&actor0, &actor_shapes, device);
         let critic = Params::new(&critic0, &critic_shapes, device);
         let target = Params::new(&critic0, &critic_shapes, device);
-        let log_alpha = Params::new(&[0.0], &[vec![1]], device);
         let critics = [0, 1].map(|j| Critic::new(&critic.views, &critic.grads, j));
         let targets = [0, 1].map(|j| Critic::new(&target.views, &[], j));
         let critic_opt = FlatAdam::new(&critic.flat, params.lr);
@@ -802,7 +944,6 @@ impl Sac {
             tch::set_num_threads(1);
         }
         let actor_opt = FlatAdam::new(&actor.flat, params.lr);
-        let alpha_opt = FlatAdam::new(&log_alpha.flat, params.lr);
         Ok(Sac {
             layout,
             device,
@@ -813,10 +954,9 @@ impl Sac {
             critics,
             targets,
             blocks,
-            log_alpha,
             actor_opt,
             critic_opt,
-            alpha_opt,
+            temperature: Temperature { log_alpha: 0.0, m: 0.0, v: 0.0, t: 0, lr: params.lr },
             target_entropy: -(layout.act_dim as f64),
             rng: NoiseRng::new(aerl_proto::noise::derive_seed(seed, 1)),
             updates: 0,
@@ -843,7 +983,7 @@ impl Sac {
 
     /// Current temperature `alpha = exp(log_alpha)`.
     pub fn alpha(&self) -> f64 {
-        self.log_alpha.flat.double_value(&[0]).exp()
+        (self.temperature.log_alpha as f64).exp()
     }
 
     /// Actor forward: `(mean, log_std)` for observations `[B, O]` (`log_std` not yet clamped).
@@ -900,10 +1040,9 @@ impl Sac {
 
         // Temperature: minimise -log_alpha (log pi + target entropy), whose gradient in
         // log_alpha is -(E[log pi] + target entropy).
-        let log_alpha = self.log_alpha.flat.double_value(&[0]);
+        let log_alpha = self.temperature.log_alpha as f64;
         let alpha_grad = -(actor.logp_mean + self.target_entropy);
-        let _ = self.log_alpha.grad.fill_(alpha_grad);
-        self.alpha_opt.step(&self.log_alpha.flat, &self.log_alpha.grad, None);
+        self.temperature.step(alpha_grad as f32);
         self.updates += 1;
         UpdateStats { critic_loss, actor_loss: actor.loss, alpha_loss: log_alpha * alpha_grad, alpha: self.alpha(), direction: actor.direction }
     }
@@ -948,13 +1087,7 @@ impl Sac {
         let [(q0, p0), (q1, p1)] = at_pi;
         let rows = q0.size()[0] as f64;
         let ClippedQ { mut loss, logp_mean, rows: [rows0, rows1] } = ClippedQ::new(&q0, &q1, &s.logp, alpha);
-        let (critic, obs_dim, c) = (self.critics[1].handle(), self.layout.obs_dim as i64, -1.0 / rows);
-        let (da0, (da1, rows1)) =
-            join(self.lane.as_ref(), || self.critics[0].action_gradient(&p0, &rows0, c, obs_dim), move || (critic.action_gradient(&p1, &rows1, c, obs_dim), rows1));
-        let da = scatter_rows(&s.a, [(&rows0, &da0), (&rows1, &da1)]);
-        let (du, dlog_std) = s.backward(&da, alpha / rows);
-        // The trunk's gradient at fc2's output, dx = dz W through both heads (one product).
-        let dz2 = relu_backward(Tensor::cat(&[&du, &dlog_std], 1).mm(&Tensor::cat(&[&pa[4], &pa[6]], 0)), &pass.h2);
+        let (du, dlog_std, dz2) = self.head_gradients(pass, s, [(p0, rows0), (p1, rows1)], -1.0 / rows, alpha / rows);
         // The heads' and fc2's weight gradients (dW = dz^T x, db = the batch sum of dz) and the
         // direction term (Eq. 7-12) on one lane, the gradient down to fc1 and its weights on the
         // other.
@@ -982,6 +1115,35 @@ impl Sac {
             let _ = self.actor.grad.narrow(0, 0, gradient.numel() as i64).g_add_(&gradient);
         }
         ActorStep { loss, logp_mean, direction: direction_term }
+    }
+
+    /// `dL/du`, `dL/dlog_std` at the sample `s` and `dL/dz2` at fc2's output, from each row's
+    /// `dQ/da` through its minimum critic (`at[j]`: critic `j`'s forward at the sample and its
+    /// rows, where `dL/dQ = c_q`), with `c_pi = alpha / B` the entropy term's weight. One critic
+    /// per lane; on the CPU each lane goes on down to fc2 for its own rows ([`HeadRows`]), else
+    /// the rows are scattered and the rest is torch operations.
+    fn head_gradients(&self, pass: &ActorPass, s: &Squashed, at: [(CriticPass, Vec<i64>); 2], c_q: f64, c_pi: f64) -> (Tensor, Tensor, Tensor) {
+        let [(p0, rows0), (p1, rows1)] = at;
+        let (pa, critic, obs_dim) = (&self.actor.views, self.critics[1].handle(), self.layout.obs_dim as i64);
+        if on_cpu(&[&s.a, &pass.h2, &pa[4]]) {
+            let head = HeadRows::new(s, &pa[4], &pa[6], &pass.h2);
+            let other = head.handle();
+            let half = move |critic: &Critic, p: &CriticPass, rows: &[i64], head: &HeadRows| {
+                let da = critic.action_gradient_cpu(p, rows, c_q as f32, obs_dim as usize);
+                // SAFETY: the two lanes' rows are a partition of the batch ([`ClippedQ`]), and
+                // nothing reads the rows until the join.
+                unsafe { head.fill(rows, &da, c_pi as f32) }
+            };
+            join(self.lane.as_ref(), || half(&self.critics[0], &p0, &rows0, &head), move || half(&critic, &p1, &rows1, &other));
+            return head.into_tensors();
+        }
+        let (da0, (da1, rows1)) =
+            join(self.lane.as_ref(), || self.critics[0].action_gradient(&p0, &rows0, c_q, obs_dim), move || (critic.action_gradient(&p1, &rows1, c_q, obs_dim), rows1));
+        let da = scatter_rows(&s.a, [(&rows0, &da0), (&rows1, &da1)]);
+        let (du, dlog_std) = s.backward(&da, c_pi);
+        // dx = dz W through both heads (one product).
+        let dz2 = relu_backward(Tensor::cat(&[&du, &dlog_std], 1).mm(&Tensor::cat(&[&pa[4], &pa[6]], 0)), &pass.h2);
+        (du, dlog_std, dz2)
     }
 
     /// [`direction_and_gradient`] of this actor's individual part.
@@ -1014,10 +1176,10 @@ impl Sac {
             actor: to_vec(&self.actor.flat),
             critic: self.fused(&self.critic.flat),
             target: self.fused(&self.target.flat),
-            log_alpha: to_vec(&self.log_alpha.flat)[0],
+            log_alpha: self.temperature.log_alpha,
             actor_opt: self.actor_opt.state(),
             critic_opt: AdamState { m: self.fused(&self.critic_opt.m), v: self.fused(&self.critic_opt.v), t: self.critic_opt.t },
-            alpha_opt: self.alpha_opt.state(),
+            alpha_opt: self.temperature.state(),
             rng: self.rng.clone(),
             updates: self.updates,
         }
@@ -1044,10 +1206,9 @@ impl Sac {
         let blocks = |fused: &[f32]| Tensor::from_slice(&reorder_critic(&self.layout, fused, true)).to_device(dev);
         self.critic.flat.copy_(&blocks(&s.critic));
         self.target.flat.copy_(&blocks(&s.target));
-        self.log_alpha.flat.copy_(&Tensor::from_slice(&[s.log_alpha]).to_device(dev));
         self.actor_opt.restore(&s.actor_opt, dev)?;
         self.critic_opt.restore(&AdamState { m: reorder_critic(&self.layout, &s.critic_opt.m, true), v: reorder_critic(&self.layout, &s.critic_opt.v, true), t: s.critic_opt.t }, dev)?;
-        self.alpha_opt.restore(&s.alpha_opt, dev)?;
+        self.temperature.restore(s.log_alpha, &s.alpha_opt)?;
         self.rng = s.rng.clone();
         self.updates = s.updates;
         Ok(())
@@ -1218,9 +1379,7 @@ impl FlatAdam {
     /// Counts a step and returns it: its bias corrections.
     fn next_step(&mut self) -> AdamStep {
         self.t += 1;
-        let bc1 = 1.0 - Self::BETA1.powi(self.t as i32);
-        let bc2 = 1.0 - Self::BETA2.powi(self.t as i32);
-        AdamStep { step: self.lr / bc1, sqrt_bc2: bc2.sqrt() }
+        AdamStep::nth(self.lr, self.t)
     }
 
     /// One Adam step of the whole of `param` with the flat gradient `g`; on the CPU with a
@@ -1254,6 +1413,38 @@ impl FlatAdam {
 }
 
 
+/// The temperature's parameter `log_alpha` and its Adam state, on the host: one value, whose step
+/// by tensors would cost their dispatch (and, on CUDA, a wait for the device) on every update.
+/// The step is [`FlatAdam`]'s arithmetic on that value ([`adam_values`]).
+struct Temperature {
+    log_alpha: f32,
+    m: f32,
+    v: f32,
+    t: u64,
+    lr: f64,
+}
+
+impl Temperature {
+    /// One Adam step of `log_alpha` with gradient `g`.
+    fn step(&mut self, g: f32) {
+        self.t += 1;
+        let one = std::slice::from_mut;
+        adam_values(AdamStep::nth(self.lr, self.t).values(), one(&mut self.log_alpha), one(&mut self.m), one(&mut self.v), &[g], None);
+    }
+
+    fn state(&self) -> AdamState {
+        AdamState { m: vec![self.m], v: vec![self.v], t: self.t }
+    }
+
+    /// `log_alpha` and its optimizer's state from a checkpoint, or an error if that state is not
+    /// one value's.
+    fn restore(&mut self, log_alpha: f32, s: &AdamState) -> anyhow::Result<()> {
+        anyhow::ensure!(s.m.len() == 1 && s.v.len() == 1, "checkpoint's temperature optimizer has {} values, the temperature 1", s.m.len());
+        (self.log_alpha, self.m, self.v, self.t) = (log_alpha, s.m[0], s.v[0], s.t);
+        Ok(())
+    }
+}
+
 /// One Adam step (betas 0.9, 0.999, eps 1e-8) of a [`FlatAdam`], counted: `step = lr / (1 -
 /// b1^t)` and `sqrt_bc2 = sqrt(1 - b2^t)`, to apply to its values whole or in parts.
 #[derive(Clone, Copy)]
@@ -1263,6 +1454,19 @@ struct AdamStep {
 }
 
 impl AdamStep {
+    /// Step `t` (from 1) at learning rate `lr`.
+    fn nth(lr: f64, t: u64) -> Self {
+        let bc1 = 1.0 - FlatAdam::BETA1.powi(t as i32);
+        let bc2 = 1.0 - FlatAdam::BETA2.powi(t as i32);
+        AdamStep { step: lr / bc1, sqrt_bc2: bc2.sqrt() }
+    }
+
+    /// The constants of [`adam_values`] for this step, in f32.
+    fn values(self) -> [f32; 5] {
+        let (b1, b2) = ((1.0 - FlatAdam::BETA1) as f32, (1.0 - FlatAdam::BETA2) as f32);
+        [b1, b2, self.step as f32, (1.0 / self.sqrt_bc2) as f32, FlatAdam::EPS as f32]
+    }
+
     /// The step on `[param, m, v, g]` (parameters, moments, gradient: views of one length): `m =
     /// b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2; param -= step * m / (sqrt(v) / sqrt_bc2 +
     /// eps)`; then, with `polyak = Some((target, tau))`, `target += tau (param - target)` on the
@@ -1286,8 +1490,6 @@ impl AdamStep {
     /// # Safety
     /// As [`AdamStep::apply`].
     unsafe fn apply_cpu(self, [p, m, v, g]: &[Tensor; 4], polyak: Option<(&Tensor, f64)>) {
-        let (b1, b2) = ((1.0 - FlatAdam::BETA1) as f32, (1.0 - FlatAdam::BETA2) as f32);
-        let (step, inv_sqrt_bc2, eps) = (self.step as f32, (1.0 / self.sqrt_bc2) as f32, FlatAdam::EPS as f32);
         let n = p.numel();
         assert!(g.numel() == n && m.numel() == n && v.numel() == n, "a gradient and moments of the parameters' size");
         // SAFETY: contiguous f32 CPU tensors of `n` values (checked in `cpu_f32`), distinct
@@ -1299,7 +1501,7 @@ impl AdamStep {
             // SAFETY: as above, for the target's values.
             (unsafe { cpu_f32(target, 0, n) }, tau as f32)
         });
-        let c = [b1, b2, step, inv_sqrt_bc2, eps];
+        let c = self.values();
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: this CPU has AVX2.
@@ -1359,7 +1561,8 @@ mod tests {
 
     /// The one-pass CPU Adam is torch's Adam: the same moments, parameters and Polyak-updated
     /// target as the torch-operation step over several steps (to f32 rounding, which torch's
-    /// fused multiply-adds do their own way: within 1e-5 of each tensor's largest value).
+    /// fused multiply-adds do their own way: within 1e-5 of each tensor's largest value); and the
+    /// temperature's step on the host is the one-pass step, bit for bit.
     #[test]
     fn the_one_pass_cpu_adam_is_the_torch_operation_adam() {
         let mut rng = NoiseRng::new(3);
@@ -1367,8 +1570,10 @@ mod tests {
         let (a, b) = (Tensor::from_slice(&values), Tensor::from_slice(&values));
         let (ta, tb) = (a.zeros_like(), b.zeros_like());
         let (mut fused, mut reference) = (FlatAdam::new(&a, 3e-4), FlatAdam::new(&b, 3e-4));
+        let mut temperature = Temperature { log_alpha: values[0], m: 0.0, v: 0.0, t: 0, lr: 3e-4 };
         for _ in 0..6 {
             let g: Vec<f32> = (0..700).map(|_| rng.standard_normal() as f32).collect();
+            temperature.step(g[0]);
             let g = Tensor::from_slice(&g);
             let tensors = |p: &Tensor, opt: &FlatAdam| [p, &opt.m, &opt.v, &g].map(Tensor::shallow_clone);
             let (x, y) = (tensors(&a, &fused), tensors(&b, &reference));
@@ -1384,6 +1589,11 @@ mod tests {
             }
         }
         assert!(to_vec(&a) != values, "the parameters moved");
+        // The temperature's host step is the one-pass step of its first value, bit for bit.
+        let first = |t: &Tensor| to_vec(t)[0].to_bits();
+        let host = [temperature.log_alpha, temperature.m, temperature.v].map(f32::to_bits);
+        assert_eq!(host, [first(&a), first(&fused.m), first(&fused.v)], "the temperature's step");
+        assert_eq!(temperature.t, fused.t);
     }
 
     /// Copies of a network's tensors as autograd leaves.
@@ -1518,9 +1728,9 @@ mod tests {
             assert_eq!(want[clamped], 0.0, "the clamped log-std has no gradient");
 
             // The temperature: d/dlog_alpha of -log_alpha (log pi + target entropy).
-            let log_alpha = leaves(&sac.log_alpha);
-            let alpha_loss = -(&log_alpha[0] * (logp.detach() + sac.target_entropy)).mean(Kind::Float);
-            let want = flat_gradient(&alpha_loss, &log_alpha)[0] as f64;
+            let log_alpha = Tensor::from_slice(&[sac.temperature.log_alpha]).set_requires_grad(true);
+            let alpha_loss = -(&log_alpha * (logp.detach() + sac.target_entropy)).mean(Kind::Float);
+            let want = flat_gradient(&alpha_loss, &[log_alpha])[0] as f64;
             assert!(close(-(step.logp_mean + sac.target_entropy), want), "alpha gradient {} vs {want}", -(step.logp_mean + sac.target_entropy));
         }
     }
@@ -1581,11 +1791,30 @@ mod tests {
         }
         let inside = to_vec(&cpu.inside);
         assert!(inside.contains(&0.0) && inside.contains(&1.0), "some log-stds clamped, some not");
+        // The backward from dL/da to fc2's output, row by row as the lanes take it (two parts
+        // of the batch, a width with a tail past the last sixteen), is torch's row scatter,
+        // squash backward, heads' product and ReLU mask.
+        let width = 24;
+        let (h2, w_mean, w_log_std) = (normal(&mut rng, &[rows, width]), normal(&mut rng, &[dims, width]), normal(&mut rng, &[dims, width]));
         let da = normal(&mut rng, &[rows, dims]);
-        let da_torch = da.copy().set_requires_grad(true); // forces the torch operations
-        let ((du, dls), (du_t, dls_t)) = (cpu.backward(&da, 0.01), cpu.backward(&da_torch, 0.01));
-        close("du", &du, &du_t.detach());
-        close("dlog_std", &dls, &dls_t.detach());
+        let parts: [Vec<i64>; 2] = [(0..rows).filter(|r| r % 3 == 1).collect(), (0..rows).filter(|r| r % 3 != 1).collect()];
+        let head = HeadRows::new(&cpu, &w_mean, &w_log_std, &h2);
+        for part in &parts {
+            // SAFETY: one thread; the parts are disjoint.
+            unsafe { head.fill(part, &da.index_select(0, &Tensor::from_slice(part)), 0.01) };
+        }
+        let (du, dls, dz2) = head.into_tensors();
+        let [v0, v1] = parts.each_ref().map(|p| da.index_select(0, &Tensor::from_slice(p)));
+        let da_torch = scatter_rows(&da, [(&parts[0], &v0), (&parts[1], &v1)]);
+        let (du_t, dls_t) = cpu.backward(&da_torch, 0.01);
+        close("du", &du, &du_t);
+        close("dlog_std", &dls, &dls_t);
+        let dz2_t = h2.threshold_backward(&Tensor::cat(&[&du_t, &dls_t], 1).mm(&Tensor::cat(&[&w_mean, &w_log_std], 0)), 0.0);
+        for (i, (p, q)) in to_vec(&dz2).iter().zip(to_vec(&dz2_t)).enumerate() {
+            // Sums of 2|A| products, each by its own order.
+            assert!((p - q).abs() <= 1e-5 * q.abs().max(1.0), "dz2[{i}]: {p} by the loop vs {q} by torch");
+        }
+        assert!(to_vec(&dz2).contains(&0.0) && to_vec(&h2).iter().any(|&h| h > 0.0), "the mask both passes and stops");
         let (q0, q1) = (normal(&mut rng, &[rows]), normal(&mut rng, &[rows]));
         let _ = q1.narrow(0, 0, 3).copy_(&q0.narrow(0, 0, 3));
         let (loop_q, torch_q) = (ClippedQ::new(&q0, &q1, &cpu.logp, 0.2), ClippedQ::new(&q0.copy().set_requires_grad(true), &q1, &cpu.logp, 0.2));
