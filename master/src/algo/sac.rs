@@ -266,6 +266,8 @@ struct HeadRows {
 }
 
 impl HeadRows {
+    /// The backward of `sample` through the heads `w_mean`, `w_log_std` at fc2's output `h2`,
+    /// with new outputs of their shapes (every row written by [`HeadRows::fill`]).
     fn new(sample: &Squashed, w_mean: &Tensor, w_log_std: &Tensor, h2: &Tensor) -> Self {
         let rows = |t: &Tensor| SharedRows::new(t.empty_like());
         let (du, dlog_std, dz2) = (rows(&sample.a), rows(&sample.a), rows(h2));
@@ -392,6 +394,7 @@ struct SharedRows {
 unsafe impl Send for SharedRows {}
 
 impl SharedRows {
+    /// The rows of `tensor`, a contiguous `[rows, width]` f32 CPU tensor.
     fn new(tensor: Tensor) -> Self {
         let (rows, width) = tensor.size2().expect("a [rows, width] tensor");
         let (rows, width) = (rows as usize, width as usize);
@@ -400,6 +403,7 @@ impl SharedRows {
         SharedRows { tensor, ptr, rows, width }
     }
 
+    /// Another handle on the same rows, for the other thread.
     fn handle(&self) -> Self {
         SharedRows { tensor: self.tensor.shallow_clone(), ..*self }
     }
