@@ -34,7 +34,7 @@ impl Replay {
         Replay { capacity, obs_dim, act_dim, rows: vec![0.0; capacity * (2 * obs_dim + act_dim + 2)], pos: 0, len: 0, rng: NoiseRng::new(seed) }
     }
 
-    /// Values in a slot's row.
+    /// Values in a slot's row: `s` and `s'` of `obs_dim`, `a` of `act_dim`, `r`, `terminated`.
     fn width(&self) -> usize {
         2 * self.obs_dim + self.act_dim + 2
     }
@@ -57,24 +57,9 @@ impl Replay {
 
     /// The buffer's contents (the filled part, in slot order) and sampling stream, for a checkpoint.
     pub fn state(&self) -> ReplayState {
-        let (o, a, n) = (self.obs_dim, self.act_dim, self.len);
-        let mut held = Transitions {
-            obs_dim: o,
-            act_dim: a,
-            obs: Vec::with_capacity(n * o),
-            act: Vec::with_capacity(n * a),
-            reward: Vec::with_capacity(n),
-            next_obs: Vec::with_capacity(n * o),
-            terminated: Vec::with_capacity(n),
-        };
-        for i in 0..n {
-            let row = self.row(i);
-            held.obs.extend_from_slice(&row[..o]);
-            held.act.extend_from_slice(&row[o..o + a]);
-            held.next_obs.extend_from_slice(&row[o + a..2 * o + a]);
-            held.reward.push(row[2 * o + a]);
-            held.terminated.push(row[2 * o + a + 1] == 1.0);
-        }
+        let [obs, act, next_obs, reward, terminated] = self.gather(&(0..self.len).collect::<Vec<_>>());
+        let terminated = terminated.iter().map(|&t| t == 1.0).collect();
+        let held = Transitions { obs_dim: self.obs_dim, act_dim: self.act_dim, obs, act, reward, next_obs, terminated };
         ReplayState { capacity: self.capacity, held, pos: self.pos, rng: self.rng.clone() }
     }
 
@@ -110,32 +95,39 @@ impl Replay {
         }
     }
 
-    /// A uniform minibatch of `size` transitions (with replacement), as tensors on `device`. The
-    /// slots are drawn first, then copied with each row's cache lines asked for
-    /// [`PREFETCH_AHEAD`] rows before it is copied.
+    /// A uniform minibatch of `size` transitions (with replacement), as tensors on `device`: the
+    /// slots are drawn first, then gathered.
     pub fn sample(&mut self, size: usize, device: Device) -> Batch {
         assert!(self.len > 0, "cannot sample an empty replay buffer");
         let slots: Vec<usize> = (0..size).map(|_| (self.rng.uniform() * self.len as f64) as usize).collect();
+        let [obs, act, next_obs, reward, terminated] = self.gather(&slots);
+        let (o, a) = (self.obs_dim as i64, self.act_dim as i64);
+        let t = |v: &[f32], w: i64| Tensor::from_slice(v).view([size as i64, w]).to_device(device);
+        let col = |v: &[f32]| Tensor::from_slice(v).to_device(device);
+        Batch { obs: t(&obs, o), act: t(&act, a), reward: col(&reward), next_obs: t(&next_obs, o), terminated: col(&terminated) }
+    }
+
+    /// The rows of `slots`, field by field: `[s, a, s', r, terminated (0 or 1)]`, each row's cache
+    /// lines asked for [`PREFETCH_AHEAD`] rows before it is copied.
+    fn gather(&self, slots: &[usize]) -> [Vec<f32>; 5] {
+        let (o, a, n) = (self.obs_dim, self.act_dim, slots.len());
+        let mut fields = [n * o, n * a, n * o, n, n].map(Vec::with_capacity);
         for &i in slots.iter().take(PREFETCH_AHEAD) {
             self.prefetch(i);
         }
-        let (o, a) = (self.obs_dim, self.act_dim);
-        let (mut obs, mut act, mut next) = (Vec::with_capacity(size * o), Vec::with_capacity(size * a), Vec::with_capacity(size * o));
-        let (mut rew, mut term) = (Vec::with_capacity(size), Vec::with_capacity(size));
         for (k, &i) in slots.iter().enumerate() {
             if let Some(&ahead) = slots.get(k + PREFETCH_AHEAD) {
                 self.prefetch(ahead);
             }
             let row = self.row(i);
+            let [obs, act, next_obs, reward, terminated] = &mut fields;
             obs.extend_from_slice(&row[..o]);
             act.extend_from_slice(&row[o..o + a]);
-            next.extend_from_slice(&row[o + a..2 * o + a]);
-            rew.push(row[2 * o + a]);
-            term.push(row[2 * o + a + 1]);
+            next_obs.extend_from_slice(&row[o + a..2 * o + a]);
+            reward.push(row[2 * o + a]);
+            terminated.push(row[2 * o + a + 1]);
         }
-        let t = |v: &[f32], w: usize| Tensor::from_slice(v).view([size as i64, w as i64]).to_device(device);
-        let col = |v: &[f32]| Tensor::from_slice(v).to_device(device);
-        Batch { obs: t(&obs, o), act: t(&act, a), reward: col(&rew), next_obs: t(&next, o), terminated: col(&term) }
+        fields
     }
 
     /// Asks the CPU to bring slot `i`'s row into its caches (a hint: no effect on any value).
