@@ -9,7 +9,7 @@ usage() {
     cat <<'EOF'
 Usage: scripts/bench-paper.sh [--out DIR] [--results DIR] [--presets aesac,esac,sac]
                               [--envs HalfCheetah-v5] [--seeds 0,1,2] [--updates 100000]
-                              [--local-workers N]
+                              [--local-workers N] [--set KEY=VALUE]...
 
 Runs every preset x task x seed to --updates SAC updates (seed by seed, so that a comparison
 is there early), one cell after another, into --out (default runs/paper), then writes the
@@ -17,9 +17,12 @@ report (report.md, table2.csv, table3.csv, evaluated.csv) and the figures (plots
 
 Budget per cell: the population presets run updates / 1000 generations (1000 updates per
 generation; aesac's phases catch up the generations the adaptive module skipped, so its total
-is at most that), and sac runs 1000-update generations after its 10,000 random start steps
-(updates / 1000 + 9 generations of one 1000-step episode each; on a task whose episodes end
-early it gets fewer updates: the report gives the real count behind every number).
+is at most that), and sac runs generations of one episode and one update per step after its
+10,000 random start steps until it has made --updates updates (max_sac_updates; on
+HalfCheetah-v5, whose episodes are 1000 steps, that is updates / 1000 + 9 generations).
+
+--set KEY=VALUE (repeatable) changes a setting in every cell: an ablation. Give it its own
+--out and --results, since its cells have the names of the presets' own.
 
 Time: on a 2-core machine of this project (one local worker, torch on both cores), a cell of
 100,000 updates takes 10-25 minutes on HalfCheetah-v5, depending on the machine: measured alone
@@ -36,7 +39,7 @@ EOF
 }
 
 root="$(cd "$(dirname "$0")/.." && pwd)"
-out=runs/paper results=docs/results/paper presets=aesac,esac,sac envs=HalfCheetah-v5 seeds=0,1,2 updates=100000 workers=()
+out=runs/paper results=docs/results/paper presets=aesac,esac,sac envs=HalfCheetah-v5 seeds=0,1,2 updates=100000 workers=() sets=()
 while [ $# -gt 0 ]; do
     case "$1" in
         --out) out=$2; shift 2 ;;
@@ -46,6 +49,7 @@ while [ $# -gt 0 ]; do
         --seeds) seeds=$2; shift 2 ;;
         --updates) updates=$2; shift 2 ;;
         --local-workers) workers=(--local-workers "$2"); shift 2 ;;
+        --set) sets+=(--set "$2"); shift 2 ;;
         -h|--help) usage; exit 0 ;;
         *) echo "bench-paper.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
     esac
@@ -73,25 +77,36 @@ if [ -d "$results" ]; then
     done
 fi
 
-generations() { # preset -> generations for $updates SAC updates
+generations() { # preset -> generations for $updates SAC updates (for sac a ceiling: max_sac_updates ends it)
     case "$1" in
-        sac) echo $(( updates / 1000 + 9 )) ;;
+        sac) echo $(( updates + 10 )) ;;
         *) echo $(( updates / 1000 )) ;;
     esac
+}
+
+finished() { # preset cell-dir -> whether the cell has run its budget
+    local rows last
+    [ -f "$2/metrics.jsonl" ] || return 1
+    rows=$(wc -l <"$2/metrics.jsonl")
+    [ "$rows" -ge "$(generations "$1")" ] && return 0
+    last=$(tail -n 1 "$2/metrics.jsonl" | sed -n 's/.*"sac_updates":\([0-9]*\).*/\1/p')
+    [ "$1" = sac ] && [ -n "$last" ] && [ "$last" -ge "$updates" ]
 }
 
 IFS=, read -r -a seed_list <<<"$seeds"
 IFS=, read -r -a preset_list <<<"$presets"
 for seed in "${seed_list[@]}"; do
     for preset in "${preset_list[@]}"; do
+        budget=()
+        [ "$preset" = sac ] && budget=(--set "max_sac_updates=$updates")
         "${aerl[@]}" grid "$out" --presets "$preset" --envs "$envs" --seeds "$seed" \
-            --generations "$(generations "$preset")" ${workers[@]+"${workers[@]}"}
+            --generations "$(generations "$preset")" "${budget[@]}" ${sets[@]+"${sets[@]}"} ${workers[@]+"${workers[@]}"}
         # The finished cells' small outputs, for the repository.
         IFS=, read -r -a env_list <<<"$envs"
         for env in "${env_list[@]}"; do
             cell="$preset-$env-s$seed"
             # Finished cells only: a cut-short one resumes from its checkpoint, which stays here.
-            [ -f "$out/$cell/metrics.jsonl" ] && [ "$(wc -l <"$out/$cell/metrics.jsonl")" -ge "$(generations "$preset")" ] || continue
+            finished "$preset" "$out/$cell" || continue
             [ -f "$results/$cell/eval.json" ] && continue
             # Its policies over fresh episodes now, while they are here (the results keep no policies).
             "${aerl[@]}" eval "$out/$cell" --episodes 10 >&2

@@ -12,7 +12,7 @@
 use std::process::Command;
 use std::time::Instant;
 
-use aerl_master::algo::replay::Replay;
+use aerl_master::algo::replay::{Replay, Source};
 use aerl_master::algo::sac::{Direction, Sac, SacParams};
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
@@ -49,7 +49,7 @@ fn main() -> anyhow::Result<()> {
         terminated: (0..n).map(|i| i % 100 == 99).collect(),
     };
     let mut replay = Replay::new(100_000, o, a, 2);
-    replay.push(&tr);
+    replay.push(&tr, Source::Exploration);
     for _ in 0..20 {
         let b = replay.sample(256, device);
         sac.update(&b, None);

@@ -57,6 +57,10 @@ pub struct Config {
     pub seed: u64,
     /// Generations to run; also `n_decay` of Eq. 13.
     pub generations: u64,
+    /// A budget of SAC updates: the run also ends after the generation in which `sac_updates`
+    /// reaches it (0 = none). For `sac` on tasks whose episodes end early, where a generation's
+    /// updates are its episode's steps.
+    pub max_sac_updates: u64,
 
     /// Width of both hidden layers of actor and critics (paper Fig. 2: 256).
     pub hidden: usize,
@@ -129,6 +133,9 @@ pub struct Config {
 
     /// Deterministic evaluation episodes of the SAC actor per generation (`sac` preset; 0 = none).
     pub eval_episodes: usize,
+    /// Generations between evaluation episodes of the unmutated ES mean (presets with a
+    /// population; 0 = none). Kept out of the replay and the ranking, counted in `eval_steps`.
+    pub mean_eval_every: u64,
     /// Generations between checkpoints (0 = only at the end and on SIGINT/SIGTERM).
     pub checkpoint_every: u64,
     /// Generations between parameter-diversity snapshots (first layers of the population; 0 = none).
@@ -147,6 +154,7 @@ impl Config {
             env: "HalfCheetah-v5".into(),
             seed: 0,
             generations: 1000,
+            max_sac_updates: 0,
             hidden: aerl_proto::layout::PAPER_HIDDEN,
             n_all: 10,
             n_rl: 4,
@@ -179,6 +187,7 @@ impl Config {
             sac_updates_per_phase: 1000,
             sac_catch_up: true,
             eval_episodes: 0,
+            mean_eval_every: 5,
             checkpoint_every: 10,
             task_timeout_s: 300.0,
             diversity_every: 50,
@@ -207,6 +216,7 @@ impl Config {
                 adaptive: false,
                 direction: Direction::None,
                 eval_episodes: 1,
+                mean_eval_every: 0,
                 sac_updates_per_phase: 0,
                 sac_catch_up: false,
                 ..with(&aesac, name)
@@ -352,8 +362,16 @@ impl Config {
             }
         } else if self.sac_explore_episodes == 0 {
             bail!("sac_explore_episodes must be at least 1 for preset sac");
+        } else if self.mean_eval_every > 0 {
+            bail!("mean_eval_every = {} but preset sac has no ES mean to evaluate; set it to 0", self.mean_eval_every);
         }
         Ok(())
+    }
+
+    /// Whether a run of this configuration is over after `generations_done` generations and
+    /// `sac_updates` updates.
+    pub fn finished(&self, generations_done: u64, sac_updates: u64) -> bool {
+        generations_done >= self.generations || (self.max_sac_updates > 0 && sac_updates >= self.max_sac_updates)
     }
 
     /// The resolved configuration as TOML.

@@ -23,6 +23,11 @@ fn small(preset: &str) -> Config {
     c
 }
 
+/// Position of a kind in task order.
+fn order(kind: &str) -> usize {
+    ["rl", "cx", "es"].iter().position(|&k| k == kind).unwrap()
+}
+
 fn rows(cfg: Config) -> Vec<Row> {
     let ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
     let mut t = Trainer::new(cfg.clone(), ev, None).unwrap();
@@ -43,6 +48,23 @@ fn rows_account_for_every_step_update_and_individual() {
         assert_eq!(ranks, (1..=10).collect::<Vec<_>>());
         assert!((2..=5).contains(&row.n_rl), "N_RL {} outside [l_min, l_max] * N_ALL", row.n_rl);
         assert_eq!(row.best_fitness, row.fitness.iter().cloned().fold(f64::MIN, f64::max));
+        // Every individual labelled: N_RL RL, N_CX = 4 crossover, the rest ES, in task order;
+        // pairs complete but for one lone individual per odd kind.
+        let count = |k: &str| row.kinds.iter().filter(|&&x| x == k).count();
+        assert_eq!((count("rl"), count("cx"), count("es")), (row.n_rl, 4, 6 - row.n_rl), "{:?}", row.kinds);
+        assert!(row.kinds.windows(2).all(|w| order(w[0]) <= order(w[1])), "kinds out of task order: {:?}", row.kinds);
+        let lone = row.paired.iter().filter(|&&p| !p).count();
+        assert_eq!(lone, row.n_rl % 2 + (6 - row.n_rl) % 2, "{:?} {:?}", row.kinds, row.paired);
+        let best = row.ranks.iter().position(|&r| r == 1).unwrap();
+        assert_eq!(row.best_kind, row.kinds[best]);
+        let mut by_rank: Vec<usize> = (0..10).collect();
+        by_rank.sort_by_key(|&i| row.ranks[i]);
+        assert_eq!(row.elite_kinds, by_rank[..2].iter().map(|&i| row.kinds[i]).collect::<Vec<_>>());
+        // The replay holds the population's and the exploration episodes' transitions.
+        let shares = [row.replay_exploration, row.replay_rl, row.replay_es, row.replay_cx];
+        assert!((shares.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{shares:?}");
+        assert!(shares.iter().skip(1).all(|&s| s > 0.0), "{shares:?}");
+        assert_eq!(row.mean_return.is_some(), g % 5 == 0, "the ES mean runs every mean_eval_every = 5 generations");
     }
     // Updates only once the replay holds start_steps, then sac_updates_per_phase for each
     // generation the phase owes (a phase after skipped ones catches up; tests/fidelity.rs checks
@@ -81,4 +103,54 @@ fn same_seed_same_fitness_other_seed_other_fitness() {
     let mut other = small("aesac");
     other.seed = 1;
     assert_ne!(rows(other)[0].fitness, fa[0]);
+}
+
+/// The ES mean's evaluation episodes and the rows' labels draw nothing from the run's streams:
+/// with and without them, a run's fitness, ranks, decisions, updates and losses are the same bits.
+#[test]
+fn evaluating_the_es_mean_changes_nothing_else() {
+    let run = |every: u64, source: &str| {
+        let mut c = small("aesac");
+        c.mean_eval_every = every;
+        c.set(&format!("replay_source={source}")).unwrap();
+        rows(c)
+    };
+    let (with, without) = (run(2, "all"), run(0, "all"));
+    for (a, b) in with.iter().zip(&without) {
+        let g = a.generation;
+        assert_eq!(a.fitness, b.fitness, "generation {g}: fitness");
+        assert_eq!(a.ranks, b.ranks, "generation {g}: ranks");
+        assert_eq!((a.n_rl, a.rl_flag, a.sac_phase), (b.n_rl, b.rl_flag, b.sac_phase), "generation {g}: the adaptive module");
+        assert_eq!((a.sac_updates, a.phase_updates, a.directed_updates), (b.sac_updates, b.phase_updates, b.directed_updates));
+        let losses = |r: &Row| [r.critic_loss, r.actor_loss, r.alpha_loss, r.alpha, r.direction, r.lambda].map(f64::to_bits);
+        assert_eq!(losses(a), losses(b), "generation {g}: the SAC phase");
+        assert_eq!([a.replay_exploration, a.replay_rl, a.replay_es, a.replay_cx], [b.replay_exploration, b.replay_rl, b.replay_es, b.replay_cx]);
+        assert_eq!(a.env_steps - a.eval_steps, b.env_steps - b.eval_steps, "generation {g}: steps besides evaluation");
+        assert_eq!(a.mean_return.is_some(), g % 2 == 0);
+        assert!(b.mean_return.is_none() && b.eval_steps == 0);
+    }
+    assert!(with.last().unwrap().eval_steps > 0);
+    // The first generation's ES mean is the SAC actor's individual, untrained: a return, not NaN.
+    assert!(with[0].mean_return.unwrap().is_finite());
+    // Without the population's data, the replay holds exploration episodes alone.
+    for r in run(0, "exploration") {
+        assert_eq!([r.replay_exploration, r.replay_rl, r.replay_es, r.replay_cx], [1.0, 0.0, 0.0, 0.0]);
+    }
+}
+
+/// `max_sac_updates` ends a run after the generation in which the updates reach it, whatever
+/// `generations` says: the budget of `sac` on a task whose episodes end early.
+#[test]
+fn a_budget_of_updates_ends_the_run() {
+    let mut cfg = small("sac");
+    cfg.generations = 100_000;
+    cfg.max_sac_updates = 300;
+    let ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 1).unwrap();
+    let mut t = Trainer::new(cfg, ev, None).unwrap();
+    let mut rows = Vec::new();
+    assert!(t.run(|r| rows.push(r.clone())).unwrap(), "the run ends by its budget");
+    let (last, before) = (&rows[rows.len() - 1], &rows[rows.len() - 2]);
+    assert!(before.sac_updates < 300 && last.sac_updates >= 300, "{} then {}", before.sac_updates, last.sac_updates);
+    assert_eq!(t.generation(), rows.len() as u64);
+    assert!(rows.iter().all(|r| r.kinds == vec!["actor"; r.fitness.len()]), "sac's rows label its evaluation episodes");
 }

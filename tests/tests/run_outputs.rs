@@ -42,8 +42,12 @@ fn tensorboard_and_csv_hold_the_jsonl_values_also_after_resume() {
     let tb: Value = serde_json::from_str(&python(script.to_str().unwrap(), &[run.join("tensorboard").to_str().unwrap()])).unwrap();
     for (tag, key) in aerl_master::outputs::metrics::TENSORBOARD_TAGS {
         let points = tb[tag].as_array().unwrap_or_else(|| panic!("TensorBoard has no {tag}: {tb}"));
-        assert_eq!(points.len(), rows.len(), "{tag}: one point per generation");
-        for (p, r) in points.iter().zip(&rows) {
+        // One point per generation that has the value (the ES mean's return is null between its
+        // evaluations).
+        let valued: Vec<&serde_json::Map<String, Value>> = rows.iter().filter(|r| !r[key].is_null()).collect();
+        assert!(!valued.is_empty(), "{tag}: no row has {key}");
+        assert_eq!(points.len(), valued.len(), "{tag}: one point per generation with a value");
+        for (p, r) in points.iter().zip(valued) {
             let want = match &r[key] {
                 Value::Bool(b) => *b as u8 as f64,
                 v => v.as_f64().unwrap(),
@@ -61,13 +65,17 @@ fn tensorboard_and_csv_hold_the_jsonl_values_also_after_resume() {
     for (line, r) in body.iter().zip(&rows) {
         for (k, cell) in header.iter().zip(line.split(',')) {
             let want = match &r[*k] {
+                Value::Null => {
+                    assert_eq!(cell, "", "metrics.csv column {k}: an empty cell for null");
+                    continue;
+                }
                 Value::Bool(b) => *b as u8 as f64,
                 v => v.as_f64().unwrap(),
             };
             assert_eq!(cell.parse::<f64>().unwrap(), want, "metrics.csv column {k}");
         }
     }
-    for k in ["generation", "env_steps", "best_fitness", "n_rl", "rl_flag", "lambda", "alpha", "wall_time_s"] {
+    for k in ["generation", "env_steps", "best_fitness", "n_rl", "rl_flag", "lambda", "alpha", "wall_time_s", "mean_return", "replay_rl"] {
         assert!(header.contains(&k), "metrics.csv lacks {k}");
     }
 
@@ -88,7 +96,8 @@ for path in sys.argv[1:]:
 print("ok")
 "#;
     let files: Vec<&str> = listed.lines().collect();
-    assert_eq!(files.len(), 10, "plot should list 5 figures x 2 formats: {listed}");
+    assert_eq!(files.len(), 12, "plot should list 6 figures x 2 formats: {listed}");
+    assert!(files.iter().any(|f| f.ends_with("kinds.png")), "no kinds figure: {listed}");
     let script = dir.join("check_figures.py");
     std::fs::write(&script, check).unwrap();
     let mut args = vec![];

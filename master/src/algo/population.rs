@@ -6,16 +6,30 @@ use serde::Serialize;
 
 /// What kind of individual a population slot holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
 pub enum Kind {
+    /// SAC actor + mutation.
+    #[serde(rename = "rl")]
     Rl,
+    /// crossover(elite, ES mean) + mutation.
+    #[serde(rename = "cx")]
     Crossover,
+    /// ES mean + mutation.
+    #[serde(rename = "es")]
     Es,
 }
 
 impl Kind {
     /// The kinds in the order a generation lists its individuals.
     pub const ALL: [Kind; 3] = [Kind::Rl, Kind::Crossover, Kind::Es];
+
+    /// The kind's label in metrics rows and snapshots: `rl`, `cx`, `es`.
+    pub fn label(self) -> &'static str {
+        match self {
+            Kind::Rl => "rl",
+            Kind::Crossover => "cx",
+            Kind::Es => "es",
+        }
+    }
 }
 
 /// How many individuals of each kind a generation holds.

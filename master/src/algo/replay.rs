@@ -1,11 +1,43 @@
 //! The replay buffer: a preallocated ring of `(s, a, r, s', terminated)` in f32, sampled
-//! uniformly with its own seeded stream so that runs repeat.
+//! uniformly with its own seeded stream so that runs repeat, and the source of every
+//! transition it holds (for the metrics' replay shares).
 
 use aerl_proto::noise::NoiseRng;
 use aerl_worker::Transitions;
 use tch::{Device, Tensor};
 
 use crate::algo::sac::Batch;
+
+/// Which rollouts a transition came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Source {
+    /// A SAC phase's exploration episode.
+    Exploration = 0,
+    /// An RL individual (SAC actor + mutation).
+    Rl = 1,
+    /// An ES individual (ES mean + mutation).
+    Es = 2,
+    /// A crossover child (+ mutation).
+    Cx = 3,
+}
+
+impl Source {
+    /// The sources, in the order of [`Replay::shares`].
+    pub const ALL: [Source; 4] = [Source::Exploration, Source::Rl, Source::Es, Source::Cx];
+}
+
+impl From<crate::algo::population::Kind> for Source {
+    /// The source of a population individual's transitions.
+    fn from(k: crate::algo::population::Kind) -> Self {
+        use crate::algo::population::Kind;
+        match k {
+            Kind::Rl => Source::Rl,
+            Kind::Es => Source::Es,
+            Kind::Crossover => Source::Cx,
+        }
+    }
+}
 
 /// A fixed-capacity ring of transitions, each slot one row `[s | a | s' | r | terminated]`: a
 /// minibatch's rows are random slots of a buffer far larger than the caches, and a row read
@@ -20,6 +52,10 @@ pub struct Replay {
     pos: usize,
     /// Transitions held (<= capacity).
     len: usize,
+    /// The [`Source`] of each slot's transition, and how many of the held transitions came
+    /// from each.
+    sources: Vec<u8>,
+    held_by: [usize; 4],
     rng: NoiseRng,
 }
 
@@ -31,7 +67,17 @@ impl Replay {
     /// An empty buffer of `capacity` transitions, sampling from the stream of `seed`.
     pub fn new(capacity: usize, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
         assert!(capacity > 0, "replay capacity must be positive");
-        Replay { capacity, obs_dim, act_dim, rows: vec![0.0; capacity * (2 * obs_dim + act_dim + 2)], pos: 0, len: 0, rng: NoiseRng::new(seed) }
+        Replay {
+            capacity,
+            obs_dim,
+            act_dim,
+            rows: vec![0.0; capacity * (2 * obs_dim + act_dim + 2)],
+            pos: 0,
+            len: 0,
+            sources: vec![0; capacity],
+            held_by: [0; 4],
+            rng: NoiseRng::new(seed),
+        }
     }
 
     /// Values in a slot's row: `s` and `s'` of `obs_dim`, `a` of `act_dim`, `r`, `terminated`.
@@ -55,12 +101,19 @@ impl Replay {
         self.len == 0
     }
 
+    /// The share of the held transitions that came from each [`Source`], in [`Source::ALL`]'s
+    /// order (all 0 while empty).
+    pub fn shares(&self) -> [f64; 4] {
+        self.held_by.map(|n| if self.len == 0 { 0.0 } else { n as f64 / self.len as f64 })
+    }
+
     /// The buffer's contents (the filled part, in slot order) and sampling stream, for a checkpoint.
     pub fn state(&self) -> ReplayState {
         let [obs, act, next_obs, reward, terminated] = self.gather(&(0..self.len).collect::<Vec<_>>());
         let terminated = terminated.iter().map(|&t| t == 1.0).collect();
         let held = Transitions { obs_dim: self.obs_dim, act_dim: self.act_dim, obs, act, reward, next_obs, terminated };
-        ReplayState { capacity: self.capacity, held, pos: self.pos, rng: self.rng.clone() }
+        let sources = self.sources[..self.len].to_vec();
+        ReplayState { capacity: self.capacity, held, sources, pos: self.pos, rng: self.rng.clone() }
     }
 
     /// A buffer restored from [`Replay::state`].
@@ -69,18 +122,22 @@ impl Replay {
         let n = h.len();
         anyhow::ensure!(
             n <= s.capacity && s.pos < s.capacity && h.obs.len() == n * h.obs_dim && h.next_obs.len() == n * h.obs_dim
-                && h.act.len() == n * h.act_dim && h.terminated.len() == n,
+                && h.act.len() == n * h.act_dim && h.terminated.len() == n
+                && s.sources.len() == n && s.sources.iter().all(|&k| (k as usize) < Source::ALL.len()),
             "inconsistent replay buffer in checkpoint"
         );
         let mut r = Replay::new(s.capacity, h.obs_dim, h.act_dim, 0);
-        r.push(h);
+        r.push(h, Source::Exploration);
+        r.sources[..n].copy_from_slice(&s.sources);
+        r.held_by = [0; 4];
+        s.sources.iter().for_each(|&k| r.held_by[k as usize] += 1);
         r.pos = s.pos;
         r.rng = s.rng;
         Ok(r)
     }
 
-    /// Appends an episode's transitions, overwriting the oldest when full.
-    pub fn push(&mut self, t: &Transitions) {
+    /// Appends an episode's transitions from `source`, overwriting the oldest when full.
+    pub fn push(&mut self, t: &Transitions, source: Source) {
         assert!(t.obs_dim == self.obs_dim && t.act_dim == self.act_dim, "transitions of another task");
         let (o, a, w) = (self.obs_dim, self.act_dim, self.width());
         for k in 0..t.len() {
@@ -90,6 +147,11 @@ impl Replay {
             row[o + a..2 * o + a].copy_from_slice(&t.next_obs[k * o..(k + 1) * o]);
             row[2 * o + a] = t.reward[k];
             row[2 * o + a + 1] = if t.terminated[k] { 1.0 } else { 0.0 };
+            if self.len == self.capacity {
+                self.held_by[self.sources[self.pos] as usize] -= 1;
+            }
+            self.sources[self.pos] = source as u8;
+            self.held_by[source as usize] += 1;
             self.pos = (self.pos + 1) % self.capacity;
             self.len = (self.len + 1).min(self.capacity);
         }
@@ -152,6 +214,8 @@ impl Replay {
 pub struct ReplayState {
     pub capacity: usize,
     pub held: Transitions,
+    /// The [`Source`] of each held transition (as `u8`), in slot order.
+    pub sources: Vec<u8>,
     /// Next slot to write.
     pub pos: usize,
     pub rng: NoiseRng,
@@ -176,17 +240,19 @@ mod tests {
     #[test]
     fn ring_overwrites_oldest_and_samples_repeat_by_seed() {
         let mut r = Replay::new(5, 2, 1, 1);
-        r.push(&episode(3, 0.0));
-        r.push(&episode(4, 100.0));
+        r.push(&episode(3, 0.0), Source::Rl);
+        r.push(&episode(4, 100.0), Source::Exploration);
         assert_eq!(r.len(), 5);
+        // The second episode overwrote two of the first's three transitions.
+        assert_eq!(r.shares(), [0.8, 0.2, 0.0, 0.0]);
         // Slots now hold rewards 102, 103, 2, 100, 101 (positions 0..5).
         let mut held: Vec<f32> = r.state().held.reward;
         held.sort_by(f32::total_cmp);
         assert_eq!(held, vec![2.0, 100.0, 101.0, 102.0, 103.0]);
         let a = r.sample(64, Device::Cpu);
         let mut r2 = Replay::new(5, 2, 1, 1);
-        r2.push(&episode(3, 0.0));
-        r2.push(&episode(4, 100.0));
+        r2.push(&episode(3, 0.0), Source::Rl);
+        r2.push(&episode(4, 100.0), Source::Exploration);
         let b = r2.sample(64, Device::Cpu);
         assert_eq!(Vec::<f32>::try_from(&a.reward).unwrap(), Vec::<f32>::try_from(&b.reward).unwrap());
         // Rows stay together: the action of a sampled row equals its reward here.
@@ -212,15 +278,18 @@ mod tests {
     #[test]
     fn a_restored_buffer_continues_the_original() {
         let mut r = Replay::new(5, 2, 1, 3);
-        r.push(&episode(3, 0.0));
-        r.push(&episode(4, 100.0));
+        r.push(&episode(3, 0.0), Source::Cx);
+        r.push(&episode(1, 100.0), Source::Es);
         let _ = r.sample(7, Device::Cpu);
         let mut restored = Replay::from_state(r.state()).unwrap();
         assert_eq!(restored.state(), r.state());
+        assert_eq!(restored.shares(), r.shares());
         for b in [&mut r, &mut restored] {
-            b.push(&episode(1, 50.0));
+            b.push(&episode(2, 50.0), Source::Rl);
         }
         assert_eq!(restored.state(), r.state());
+        // Full now: one Cx transition overwritten by the second Rl one.
+        assert_eq!(restored.shares(), [0.0, 0.4, 0.2, 0.4]);
         let rewards = |b: &mut Replay| Vec::<f32>::try_from(&b.sample(32, Device::Cpu).reward).unwrap();
         assert_eq!(rewards(&mut restored), rewards(&mut r));
     }

@@ -28,7 +28,7 @@ use crate::outputs::metrics::{Metrics, Row};
 use crate::algo::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
 use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
 use crate::algo::population::{Composition, Kind, Slot, ranks};
-use crate::algo::replay::Replay;
+use crate::algo::replay::{Replay, Source};
 use crate::algo::sac::{Direction, Sac, SacParams, UpdateStats};
 use crate::algo::schedule::mutation_rate;
 
@@ -42,6 +42,9 @@ mod stream {
     pub const NETWORKS: u64 = 5;
     pub const ES_INIT: u64 = 6;
     pub const EXPLORE: u64 = 7;
+    /// Episode seeds of the ES mean's evaluations, one per generation (`derive_seed(stream, g)`),
+    /// so that evaluating it or not draws nothing from any other stream.
+    pub const MEAN_EVAL: u64 = 8;
 }
 
 /// Everything a checkpoint holds: with the run's config, the run continues exactly from here.
@@ -279,11 +282,16 @@ impl<E: Evaluator> Trainer<E> {
         &self.last_best
     }
 
-    /// Runs to the configured number of generations, checkpointing every `checkpoint_every`
-    /// and at the end, then writes the policies. Returns `false` if SIGINT/SIGTERM stopped it
+    /// Whether the run is over: `generations` done, or `max_sac_updates` reached.
+    pub fn finished(&self) -> bool {
+        self.cfg.finished(self.generation, self.sac.as_ref().map_or(0, |s| s.updates))
+    }
+
+    /// Runs until [`Trainer::finished`], checkpointing every `checkpoint_every` generations and
+    /// at the end, then writes the policies. Returns `false` if SIGINT/SIGTERM stopped it
     /// (after a checkpoint).
     pub fn run(&mut self, mut on_row: impl FnMut(&Row)) -> anyhow::Result<bool> {
-        while self.generation < self.cfg.generations {
+        while !self.finished() {
             let row = self.step()?;
             on_row(&row);
             let every = self.cfg.checkpoint_every;
@@ -291,7 +299,7 @@ impl<E: Evaluator> Trainer<E> {
                 self.checkpoint()?;
                 return Ok(false);
             }
-            if every > 0 && self.generation % every == 0 && self.generation < self.cfg.generations {
+            if every > 0 && self.generation % every == 0 && !self.finished() {
                 self.checkpoint()?;
             }
         }
@@ -312,16 +320,39 @@ impl<E: Evaluator> Trainer<E> {
         Ok(row)
     }
 
-    /// Collects `batch`, counts its steps and feeds the replay with the transitions it keeps.
-    fn collect(&mut self, batch: Batch, exploration: bool) -> anyhow::Result<Vec<Rollout>> {
+    /// Collects `batch`, counts its steps and feeds the replay with the transitions it keeps,
+    /// rollout `i`'s as coming from `source(i)`.
+    fn collect(&mut self, batch: Batch, source: impl Fn(usize) -> Source) -> anyhow::Result<Vec<Rollout>> {
         let out = self.evaluator.collect(batch)?;
-        for r in &out {
+        for (i, r) in out.iter().enumerate() {
             self.env_steps += r.steps as u64;
-            let keep = exploration || self.cfg.replay_source == ReplaySource::All;
+            let source = source(i);
+            let keep = source == Source::Exploration || self.cfg.replay_source == ReplaySource::All;
             if let (Some(replay), Some(tr), true) = (self.replay.as_mut(), r.transitions.as_ref(), keep) {
-                replay.push(tr);
+                replay.push(tr, source);
             }
         }
+        Ok(out)
+    }
+
+    /// Submits, every `mean_eval_every` generations, one deterministic episode of the unmutated
+    /// ES mean, on its own episode seed; nothing it returns reaches the replay or the ranking.
+    fn submit_mean_eval(&mut self) -> anyhow::Result<Option<Batch>> {
+        let every = self.cfg.mean_eval_every;
+        if every == 0 || self.generation % every != 0 {
+            return Ok(None);
+        }
+        let env_seed = derive_seed(derive_seed(self.cfg.seed, stream::MEAN_EVAL), self.generation);
+        let task = EvalTask::unmutated(Base::from(self.mean.as_slice()), Mode::Deterministic, env_seed, false);
+        Ok(Some(self.evaluator.submit(vec![task])?))
+    }
+
+    /// Collects an evaluation batch, counting its steps as evaluation steps.
+    fn collect_eval(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>> {
+        let out = self.evaluator.collect(batch)?;
+        let steps: u64 = out.iter().map(|r| r.steps as u64).sum();
+        self.env_steps += steps;
+        self.eval_steps += steps;
         Ok(out)
     }
 
@@ -391,11 +422,17 @@ impl<E: Evaluator> Trainer<E> {
             tasks[..comp.rl].iter_mut().for_each(|t| t.blob = actor.clone());
         }
         let rl = self.evaluator.submit(tasks[..comp.rl].to_vec())?;
+        // The mean these ES individuals were mutated from, before this generation's ES update.
+        let mean_eval = self.submit_mean_eval()?;
         // eps of every individual, made while the workers run them: the ES gradient and the
         // elites need them once the results are in.
         let noise = NoiseTable::new(tasks.iter().map(|t| t.noise_seed), n);
-        let mut rollouts = self.collect(rl, false)?;
-        rollouts.extend(self.collect(rest, false)?);
+        let mut rollouts = self.collect(rl, |_| Source::Rl)?;
+        rollouts.extend(self.collect(rest, |i| slots[comp.rl + i].kind.into())?);
+        let mean_return = match mean_eval {
+            Some(b) => self.collect_eval(b)?.first().map(|r| r.fitness),
+            None => None,
+        };
         let results_in = Instant::now();
         let fitness: Vec<f64> = rollouts.iter().map(|r| r.fitness).collect();
         let rank = ranks(&fitness);
@@ -479,7 +516,16 @@ impl<E: Evaluator> Trainer<E> {
             Some(batch) => self.train(batch, if self.cfg.sac_catch_up { generations_owed } else { 1 })?,
             None => PhaseStats::default(),
         };
-        Ok(Row { learner_s, ..self.row(fitness, rank, row_n_rl, sac_phase, stats) })
+        let label = |i: usize| slots[i].kind.label();
+        Ok(Row {
+            learner_s,
+            kinds: (0..slots.len()).map(label).collect(),
+            paired: slots.iter().map(|s| s.paired).collect(),
+            best_kind: label(best_i),
+            elite_kinds: order.iter().take(comp.groups(Kind::Crossover)).map(|&i| label(i)).collect(),
+            mean_return,
+            ..self.row(fitness, rank, row_n_rl, sac_phase, stats)
+        })
     }
 
     /// The `sac` preset's generation: exploration episodes, updates, then deterministic
@@ -491,10 +537,8 @@ impl<E: Evaluator> Trainer<E> {
         let tasks: Vec<EvalTask> = (0..self.cfg.eval_episodes)
             .map(|_| EvalTask::unmutated(base.clone(), Mode::Deterministic, self.env_rng.next_u64(), false))
             .collect();
-        let out = self.evaluator.evaluate(tasks)?;
-        let steps: u64 = out.iter().map(|r| r.steps as u64).sum();
-        self.env_steps += steps;
-        self.eval_steps += steps;
+        let batch = self.evaluator.submit(tasks)?;
+        let out = self.collect_eval(batch)?;
         let fitness: Vec<f64> = out.iter().map(|r| r.fitness).collect();
         self.last_best = base.to_vec();
         let mean = fitness.iter().sum::<f64>() / fitness.len().max(1) as f64;
@@ -502,7 +546,14 @@ impl<E: Evaluator> Trainer<E> {
             self.best = Some((mean, base.to_vec()));
         }
         let rank = ranks(&fitness);
-        Ok(Row { learner_s: stats.seconds, ..self.row(fitness, rank, 0, true, stats) })
+        let n = fitness.len();
+        Ok(Row {
+            learner_s: stats.seconds,
+            kinds: vec!["actor"; n],
+            paired: vec![false; n],
+            best_kind: "actor",
+            ..self.row(fitness, rank, 0, true, stats)
+        })
     }
 
     /// Submits a SAC phase's exploration episodes of the actor (uniform random actions until the
@@ -522,7 +573,7 @@ impl<E: Evaluator> Trainer<E> {
     /// replay holds `start_steps` transitions, the first `direction_steps` of them directed
     /// towards this generation's best individual.
     fn train(&mut self, exploration: Batch, generations_owed: u64) -> anyhow::Result<PhaseStats> {
-        let explored: u64 = self.collect(exploration, true)?.iter().map(|r| r.steps as u64).sum();
+        let explored: u64 = self.collect(exploration, |_| Source::Exploration)?.iter().map(|r| r.steps as u64).sum();
         let updates =
             if self.cfg.sac_updates_per_phase == 0 { explored } else { generations_owed * self.cfg.sac_updates_per_phase };
         let mut stats = PhaseStats::default();
@@ -565,7 +616,10 @@ impl<E: Evaluator> Trainer<E> {
         }
     }
 
+    /// The row's fields every preset has; the population's own (kinds, elites, the ES mean's
+    /// return) are left empty for the caller.
     fn row(&self, fitness: Vec<f64>, ranks: Vec<usize>, n_rl: usize, sac_phase: bool, s: PhaseStats) -> Row {
+        let [replay_exploration, replay_rl, replay_es, replay_cx] = self.replay.as_ref().map_or([0.0; 4], Replay::shares);
         let best = fitness.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let worst = fitness.iter().cloned().fold(f64::INFINITY, f64::min);
         let mean = fitness.iter().sum::<f64>() / fitness.len().max(1) as f64;
@@ -579,6 +633,15 @@ impl<E: Evaluator> Trainer<E> {
             mean_fitness: mean,
             fitness,
             ranks,
+            kinds: Vec::new(),
+            paired: Vec::new(),
+            best_kind: "",
+            elite_kinds: Vec::new(),
+            mean_return: None,
+            replay_exploration,
+            replay_rl,
+            replay_es,
+            replay_cx,
             n_rl,
             rl_flag: self.rl_flag,
             sac_phase,

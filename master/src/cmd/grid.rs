@@ -54,10 +54,14 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
     let total = plan.len();
     for (k, cfg) in plan.into_iter().enumerate() {
         let dir = args.out.join(format!("{}-{}-s{}", cfg.preset, cfg.env, cfg.seed));
-        let rows = std::fs::read_to_string(dir.join("metrics.jsonl")).map_or(0, |t| t.lines().count() as u64);
+        let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap_or_default();
+        let rows = text.lines().count() as u64;
+        // The SAC updates after the last row (a line cut short by a crash counts as none).
+        let last = text.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok());
+        let updates = last.and_then(|r| r.get("sac_updates")?.as_u64()).unwrap_or(0);
         let label = format!("[{}/{total}] {} {} seed {}", k + 1, cfg.preset, cfg.env, cfg.seed);
         let generations = cfg.generations;
-        let mut trainer = if rows >= generations {
+        let mut trainer = if cfg.finished(rows, updates) {
             eprintln!("aerl grid: {label}: done already");
             continue;
         } else if let Some(ckpt) = crate::outputs::checkpoint::list(&dir).first().cloned() {

@@ -5,6 +5,8 @@
 //!   preset with a min-max band (paper Fig. 3); presets without SAC are left out of the updates one;
 //! - `population`: the population's best, mean and worst fitness per generation (Fig. 6), for
 //!   presets with a population;
+//! - `kinds`: each kind's (RL, crossover, ES) best and median fitness per generation, and the
+//!   unmutated ES mean's evaluation return, for runs whose rows label their individuals;
 //! - `adaptive`: `N_RL`, `RL_Flag`, lambda and alpha per generation, each only where it moved.
 //!
 //! Ticks are integers or SI counts (`200k`, `1.2M`), with as many decimals as the axis needs.
@@ -195,6 +197,64 @@ impl RunCurves {
     fn column(&self, key: &str) -> anyhow::Result<Vec<f64>> {
         self.rows.iter().map(|r| field(r, key)).collect()
     }
+
+    /// Whether the rows label every individual with its kind (runs before that field do not).
+    fn has_kinds(&self) -> bool {
+        self.rows.iter().all(|r| r.get("kinds").is_some_and(serde_json::Value::is_array))
+    }
+
+    /// `(generation, statistic of the fitness of the individuals of `kind`)` for every generation
+    /// that has individuals of it.
+    fn kind_curve(&self, kind: &str, stat: fn(&mut [f64]) -> f64) -> (Vec<f64>, Vec<f64>) {
+        let mut out = (Vec::new(), Vec::new());
+        for r in &self.rows {
+            let (Some(fit), Some(kinds)) = (r.get("fitness").and_then(|v| v.as_array()), r.get("kinds").and_then(|v| v.as_array())) else {
+                continue;
+            };
+            let mut of: Vec<f64> = fit.iter().zip(kinds).filter(|(_, k)| k.as_str() == Some(kind)).filter_map(|(f, _)| f.as_f64()).collect();
+            if let (false, Ok(g)) = (of.is_empty(), field(r, "generation")) {
+                out.0.push(g);
+                out.1.push(stat(&mut of));
+            }
+        }
+        out
+    }
+
+    /// `(generation, return)` of the generations whose ES mean was evaluated.
+    fn mean_returns(&self) -> (Vec<f64>, Vec<f64>) {
+        self.rows.iter().filter_map(|r| Some((field(r, "generation").ok()?, r.get("mean_return")?.as_f64()?))).unzip()
+    }
+}
+
+/// The largest value.
+fn best(v: &mut [f64]) -> f64 {
+    v.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// The median (the mean of the middle two for an even count).
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 }
+}
+
+/// A panel of each kind's best and median fitness and the ES mean's return per generation, for
+/// the runs of `rs` (seeds of one task and preset) that label their individuals.
+fn kinds_panel(title: &str, rs: &[RunCurves]) -> Option<Panel> {
+    let labelled: Vec<&RunCurves> = rs.iter().filter(|r| r.has_kinds()).collect();
+    let mut series = Vec::new();
+    let mut add = |name: String, curves: Vec<(Vec<f64>, Vec<f64>)>| {
+        let curves: Vec<_> = curves.into_iter().filter(|(x, _)| !x.is_empty()).collect();
+        if !curves.is_empty() {
+            series.push(band(name, &curves));
+        }
+    };
+    for (kind, name) in [("rl", "RL"), ("cx", "crossover"), ("es", "ES")] {
+        add(format!("{name} best"), labelled.iter().map(|r| r.kind_curve(kind, best)).collect());
+        add(format!("{name} median"), labelled.iter().map(|r| r.kind_curve(kind, median)).collect());
+    }
+    add("ES mean (unmutated)".into(), labelled.iter().map(|r| r.mean_returns()).collect());
+    (!series.is_empty()).then(|| Panel { title: format!("{title}: fitness by kind"), x_label: "generation".into(), y_label: "return".into(), series })
 }
 
 /// Writes every figure of `runs` into `out_dir`; returns the files written.
@@ -245,6 +305,7 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     // Per generation: the population (Fig. 6) and the adaptive quantities.
     let per_gen = |rs: &[RunCurves], y: &str, label: String| -> anyhow::Result<Series> { Ok(band(label, &curves(rs, "generation", y)?)) };
     let mut population = Vec::new();
+    let mut kinds = Vec::new();
     let mut adaptive = Vec::new();
     for rs in groups.values() {
         let title = label(rs);
@@ -257,6 +318,7 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
             y_label: "fitness".into(),
                 series: vec![per_gen(rs, "best_fitness", "best".into())?, per_gen(rs, "mean_fitness", "mean".into())?, per_gen(rs, "worst_fitness", "worst".into())?],
             });
+            kinds.extend(kinds_panel(&title, rs));
         }
         for (key, name) in [("n_rl", "N_RL"), ("rl_flag", "RL_Flag"), ("lambda", "lambda"), ("alpha", "alpha")] {
             let series = vec![per_gen(rs, key, name.into())?];
@@ -266,7 +328,7 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
             }
         }
     }
-    for (name, panels, cols) in [("population", population, 1), ("adaptive", adaptive, 2)] {
+    for (name, panels, cols) in [("population", population, 1), ("kinds", kinds, 1), ("adaptive", adaptive, 2)] {
         if panels.is_empty() {
             continue;
         }
@@ -289,6 +351,27 @@ mod tests {
         assert_eq!((s.lo[0], s.hi[0], s.mean[0]), (0.0, 2.0, 1.0));
         assert_eq!((s.lo[99], s.hi[99], s.mean[99]), (2.0, 10.0, 6.0));
         assert_eq!(interpolate(&[0.0, 2.0], &[0.0, 4.0], 1.0), 2.0);
+    }
+
+    #[test]
+    fn kind_curves_take_each_generations_individuals_of_one_kind() {
+        let rows: Vec<serde_json::Map<String, serde_json::Value>> = [
+            r#"{"generation": 0, "fitness": [5, 1, 3, 4], "kinds": ["rl", "rl", "es", "es"], "mean_return": 2.5}"#,
+            r#"{"generation": 1, "fitness": [7, 2, 9], "kinds": ["rl", "rl", "rl"], "mean_return": null}"#,
+        ]
+        .iter()
+        .map(|t| serde_json::from_str(t).unwrap())
+        .collect();
+        let run = RunCurves { cfg: Config::preset("aesac").unwrap(), rows };
+        assert!(run.has_kinds());
+        assert_eq!(run.kind_curve("rl", best), (vec![0.0, 1.0], vec![5.0, 9.0]));
+        assert_eq!(run.kind_curve("rl", median), (vec![0.0, 1.0], vec![3.0, 7.0]));
+        assert_eq!(run.kind_curve("es", median), (vec![0.0], vec![3.5]));
+        assert_eq!(run.kind_curve("cx", best), (vec![], vec![]));
+        assert_eq!(run.mean_returns(), (vec![0.0], vec![2.5]));
+        let old = RunCurves { cfg: Config::preset("aesac").unwrap(), rows: vec![serde_json::from_str(r#"{"generation": 0, "fitness": [1]}"#).unwrap()] };
+        assert!(!old.has_kinds());
+        assert!(kinds_panel("old", &[old]).is_none(), "a run without kinds gets no kinds panel");
     }
 
     #[test]
@@ -340,7 +423,7 @@ pub fn diversity(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf
                 .build_cartesian_2d(x0..x1.max(x0 + 1e-9), y0..y1.max(y0 + 1e-9))
                 .map_err(err)?;
             chart.configure_mesh().label_style(("sans-serif", 11)).draw().map_err(err)?;
-            for (i, kind) in ["es", "crossover", "rl"].into_iter().enumerate() {
+            for (i, kind) in ["es", "cx", "rl"].into_iter().enumerate() {
                 let color = Palette99::pick(i).to_rgba();
                 let pts: Vec<(f64, f64)> = snaps.iter().zip(y).filter(|(s, _)| s.kind == kind).map(|(_, p)| (p[0], p[1])).collect();
                 if pts.is_empty() {

@@ -1,7 +1,7 @@
 //! Parameter-diversity snapshots (paper Fig. 7, 8): every `diversity_every` generations, the
 //! first-layer weights of every individual of the population, with its kind, as
 //! `diversity/gen-GGGGGGGG.safetensors` (tensor `fc1` of shape `[individuals, H1 * obs]`,
-//! metadata `kinds` = comma-separated `rl`/`crossover`/`es`, `generation`). `aerl plot
+//! metadata `kinds` = comma-separated `rl`/`cx`/`es`, `generation`). `aerl plot
 //! --diversity` embeds them with t-SNE.
 
 use std::collections::HashMap;
@@ -20,14 +20,6 @@ pub struct Snapshot {
     pub fc1: Vec<f32>,
 }
 
-fn kind_name(k: Kind) -> &'static str {
-    match k {
-        Kind::Rl => "rl",
-        Kind::Crossover => "crossover",
-        Kind::Es => "es",
-    }
-}
-
 /// Writes one generation's snapshot into `run_dir/diversity/`.
 pub fn write(run_dir: &Path, generation: u64, kinds: &[Kind], fc1: &[Vec<f32>]) -> anyhow::Result<PathBuf> {
     let dir = run_dir.join("diversity");
@@ -36,7 +28,7 @@ pub fn write(run_dir: &Path, generation: u64, kinds: &[Kind], fc1: &[Vec<f32>]) 
     anyhow::ensure!(kinds.len() == fc1.len() && fc1.iter().all(|r| r.len() == width), "diversity snapshot rows of unequal shapes");
     let bytes: Vec<u8> = fc1.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
     let view = TensorView::new(Dtype::F32, vec![fc1.len(), width], &bytes).expect("shape matches data");
-    let kinds: Vec<&str> = kinds.iter().map(|&k| kind_name(k)).collect();
+    let kinds: Vec<&str> = kinds.iter().map(|&k| k.label()).collect();
     let meta: HashMap<String, String> = [("kinds".to_string(), kinds.join(",")), ("generation".to_string(), generation.to_string())].into();
     let path = dir.join(format!("gen-{generation:08}.safetensors"));
     serialize_to_file([("fc1".to_string(), view)], &Some(meta), &path).with_context(|| format!("cannot write {}", path.display()))?;
@@ -58,7 +50,9 @@ pub fn read(run_dir: &Path) -> anyhow::Result<Vec<Snapshot>> {
         let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|_| bad("not safetensors"))?;
         let info = meta.metadata().clone().ok_or_else(|| bad("no metadata"))?;
         let generation: u64 = info.get("generation").and_then(|g| g.parse().ok()).ok_or_else(|| bad("no generation"))?;
-        let kinds: Vec<String> = info.get("kinds").ok_or_else(|| bad("no kinds"))?.split(',').map(str::to_string).collect();
+        // Snapshots written before the kinds had their short labels say `crossover`.
+        let kinds: Vec<String> =
+            info.get("kinds").ok_or_else(|| bad("no kinds"))?.split(',').map(|k| if k == "crossover" { "cx" } else { k }.to_string()).collect();
         let st = SafeTensors::deserialize(&bytes).map_err(|_| bad("unreadable tensors"))?;
         let t = st.tensor("fc1").map_err(|_| bad("no fc1 tensor"))?;
         let shape = t.shape().to_vec();

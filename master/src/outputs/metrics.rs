@@ -41,7 +41,8 @@ pub struct Row {
     pub generation: u64,
     /// Environment steps simulated so far, all rollouts (population, exploration, evaluation).
     pub env_steps: u64,
-    /// Of which evaluation episodes of the SAC actor (`sac` preset).
+    /// Of which evaluation episodes, kept out of the replay and the ranking: the SAC actor's
+    /// (`sac` preset) and the ES mean's (`mean_eval_every`).
     pub eval_steps: u64,
     pub sac_updates: u64,
     pub best_fitness: f64,
@@ -51,6 +52,24 @@ pub struct Row {
     pub fitness: Vec<f64>,
     /// Rank of every individual, 1 = best.
     pub ranks: Vec<usize>,
+    /// Kind of every individual in task order: `rl`, `cx` or `es` (`sac`: `actor`, its
+    /// evaluation episodes).
+    pub kinds: Vec<&'static str>,
+    /// Whether each individual is half of a complete mirrored pair (`false`: a lone `+eps`).
+    pub paired: Vec<bool>,
+    /// Kind of the best individual (rank 1).
+    pub best_kind: &'static str,
+    /// Kinds of the elites chosen this generation (the next generation's crossover parents), best first.
+    pub elite_kinds: Vec<&'static str>,
+    /// Return of one deterministic episode of the unmutated ES mean this generation was mutated
+    /// from (every `mean_eval_every` generations, else null; its steps are in `eval_steps`).
+    pub mean_return: Option<f64>,
+    /// Shares of the replay's transitions, after this generation, by the rollouts they came
+    /// from: SAC exploration episodes, RL, ES and crossover individuals (0 without a replay).
+    pub replay_exploration: f64,
+    pub replay_rl: f64,
+    pub replay_es: f64,
+    pub replay_cx: f64,
     /// `N_RL` of this generation.
     pub n_rl: usize,
     /// `RL_Flag` after this generation's decision.
@@ -84,7 +103,7 @@ pub struct Row {
 }
 
 /// Scalars written to TensorBoard: `(tag, row field)`.
-pub const TENSORBOARD_TAGS: [(&str, &str); 18] = [
+pub const TENSORBOARD_TAGS: [(&str, &str); 23] = [
     ("fitness/best", "best_fitness"),
     ("fitness/mean", "mean_fitness"),
     ("fitness/worst", "worst_fitness"),
@@ -92,6 +111,11 @@ pub const TENSORBOARD_TAGS: [(&str, &str); 18] = [
     ("adaptive/rl_flag", "rl_flag"),
     ("adaptive/sac_phase", "sac_phase"),
     ("es/lambda", "lambda"),
+    ("es/mean_return", "mean_return"),
+    ("replay/exploration", "replay_exploration"),
+    ("replay/rl", "replay_rl"),
+    ("replay/es", "replay_es"),
+    ("replay/cx", "replay_cx"),
     ("sac/alpha", "alpha"),
     ("sac/critic_loss", "critic_loss"),
     ("sac/actor_loss", "actor_loss"),
@@ -182,7 +206,10 @@ impl Metrics {
         self.jsonl.write_all(b"\n")?;
         self.jsonl.flush()?;
 
-        let columns = self.csv_columns.get_or_insert_with(|| row.iter().filter(|(_, v)| scalar(v).is_some()).map(|(k, _)| k.clone()).collect());
+        // A null field (the ES mean's return where it was not evaluated) is a scalar column with empty cells.
+        let columns = self
+            .csv_columns
+            .get_or_insert_with(|| row.iter().filter(|(_, v)| v.is_null() || scalar(v).is_some()).map(|(k, _)| k.clone()).collect());
         if self.csv.get_ref().metadata()?.len() == 0 && self.csv.buffer().is_empty() {
             writeln!(self.csv, "{}", columns.join(","))?;
         }
