@@ -23,7 +23,8 @@ fn main() -> anyhow::Result<()> {
     let threads: i32 = arg("--threads", "2").parse()?;
     let only = arg("--only", "both");
     let seeds: Vec<u64> = arg("--seeds", "0,1,2").split(',').map(|s| s.trim().parse()).collect::<Result<_, _>>()?;
-    tch::set_num_threads(threads);
+    // Our learner: torch single-threaded, its update on up to two threads of its own.
+    let device = aerl_master::learner::prepare("cpu")?;
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run scripts/bench-learning.sh"));
     let python = std::env::var_os("AERL_PYTHON").expect("run scripts/bench-learning.sh");
     let (mut ours, mut theirs) = (Vec::new(), Vec::new());
@@ -34,7 +35,7 @@ fn main() -> anyhow::Result<()> {
             cfg.seed = seed;
             cfg.eval_episodes = 0; // score once at the end, outside the step budget
             let ev = InProcess::new(cfg.task()?, cfg.layout()?, &assets, 1)?;
-            let mut t = Trainer::new(cfg.clone(), ev, None)?;
+            let mut t = Trainer::new(cfg.clone(), device, ev, None)?;
             let t0 = std::time::Instant::now();
             let mut last = None;
             while last.as_ref().is_none_or(|r: &aerl_master::outputs::metrics::Row| r.env_steps < steps) {

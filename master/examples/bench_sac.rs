@@ -29,13 +29,14 @@ fn main() -> anyhow::Result<()> {
     let updates: usize = arg("--updates", "1000").parse()?;
     let threads: i32 = arg("--threads", "2").parse()?;
     let device_name = arg("--device", "cpu");
-    let device = if device_name == "cuda" { Device::Cuda(0) } else { Device::Cpu };
+    let learner = aerl_master::learner::prepare(&device_name)?;
+    let device = learner.device();
     let hidden: usize = arg("--hidden", "256").parse()?;
     let layout = PolicyLayout { hidden: [hidden; 2], ..PolicyLayout::paper(task.obs_dim(), task.act_dim()) };
     let params = SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction: Direction::None, kappa: 0.0 };
-    let mut sac = Sac::new(layout, params, device, 0)?;
+    let mut sac = Sac::new(layout, params, learner, 0)?;
     // The learner runs torch single-threaded and its own halves on up to two threads.
-    sac.set_lanes((threads as usize).clamp(1, 2));
+    sac.set_threads((threads as usize).clamp(1, 2));
     let (o, a, n) = (layout.obs_dim, layout.act_dim, 10_000);
     let mut rng = NoiseRng::new(1);
     let mut normal = |k: usize| (0..k).map(|_| rng.standard_normal() as f32).collect::<Vec<f32>>();

@@ -6,11 +6,13 @@
 //! - [`runtime`]: where rollouts run: in this process, or on Zenoh workers anywhere;
 //! - [`outputs`]: what a run directory holds: metrics, checkpoints, policies, diversity snapshots;
 //! - [`figures`]: the paper's figures and tables from run directories;
+//! - [`learner`]: the process-wide set-up of a learner process and its device;
 //! - [`cmd`]: one module per `aerl` subcommand.
 
 pub mod algo;
 pub mod cmd;
 pub mod config;
 pub mod figures;
+pub mod learner;
 pub mod outputs;
 pub mod runtime;

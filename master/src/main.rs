@@ -13,7 +13,8 @@ use clap::{Parser, Subcommand};
     about,
     after_help = "Exit status: 0 done, or stopped by SIGTERM/SIGINT after a checkpoint; 1 a run failed while \
                   training (resume it from its newest checkpoint); 2 refused before anything started: bad \
-                  arguments, settings or files (the message says which)."
+                  arguments, settings or files (the message says which); 130 a second SIGTERM/SIGINT during \
+                  training ended it at once (resume from the newest checkpoint)."
 )]
 struct Cli {
     #[command(subcommand)]

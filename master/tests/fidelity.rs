@@ -68,7 +68,7 @@ fn small(preset: &str) -> Config {
 fn trainer(cfg: &Config) -> (Trainer<Recording>, Log) {
     let log: Log = Rc::default();
     let ev = Recording { inner: InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap(), submitted: HashMap::new(), log: log.clone() };
-    (Trainer::new(cfg.clone(), ev, None).unwrap(), log)
+    (Trainer::new(cfg.clone(), aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap(), log)
 }
 
 /// The population of the generation just stepped: its tasks in task order (RL first, then ES

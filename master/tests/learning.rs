@@ -31,7 +31,7 @@ fn config(preset: &str, seed: u64) -> Config {
 fn trainer(cfg: Config) -> Trainer<InProcess> {
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run through scripts/test.sh"));
     let evaluator = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets, 0).unwrap();
-    Trainer::new(cfg, evaluator, None).unwrap()
+    Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), evaluator, None).unwrap()
 }
 
 /// Mean deterministic return of `individual` over 5 episodes never used in training.

@@ -6,11 +6,11 @@ use aerl_master::algo::sac::{Direction, Sac, SacParams};
 use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN, PolicyLayout};
 use aerl_proto::noise::NoiseRng;
 use aerl_worker::Policy;
-use tch::{Device, Tensor};
+use tch::Tensor;
 
 fn sac(layout: PolicyLayout, direction: Direction, kappa: f64) -> Sac {
     let params = SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction, kappa };
-    Sac::new(layout, params, Device::Cpu, 11).unwrap()
+    Sac::new(layout, params, aerl_master::learner::prepare("cpu").unwrap(), 11).unwrap()
 }
 
 fn best_near(actor: &[f32], n: usize, seed: u64) -> Vec<f32> {

@@ -30,7 +30,7 @@ fn order(kind: &str) -> usize {
 
 fn rows(cfg: Config) -> Vec<Row> {
     let ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
-    let mut t = Trainer::new(cfg.clone(), ev, None).unwrap();
+    let mut t = Trainer::new(cfg.clone(), aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap();
     (0..cfg.generations).map(|_| t.step().unwrap()).collect()
 }
 
@@ -146,7 +146,7 @@ fn a_budget_of_updates_ends_the_run() {
     cfg.generations = 100_000;
     cfg.max_sac_updates = 300;
     let ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 1).unwrap();
-    let mut t = Trainer::new(cfg, ev, None).unwrap();
+    let mut t = Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap();
     let mut rows = Vec::new();
     assert!(t.run(|r| rows.push(r.clone())).unwrap(), "the run ends by its budget");
     let (last, before) = (&rows[rows.len() - 1], &rows[rows.len() - 2]);

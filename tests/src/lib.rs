@@ -104,13 +104,43 @@ pub fn algorithm_rows(run_dir: &std::path::Path) -> Vec<serde_json::Map<String, 
         .collect()
 }
 
-/// Sends SIGKILL (9) or SIGTERM (15) to `pid`.
-pub fn signal(pid: u32, sig: i32) {
-    unsafe extern "C" {
-        fn kill(pid: i32, sig: i32) -> i32;
+/// A process a test started: SIGKILLed and reaped when it goes out of scope, on every path (a
+/// failed assertion unwinds through it too), so that no test leaves a learner or a worker behind.
+pub struct Process(std::process::Child);
+
+impl Process {
+    /// Starts `cmd`.
+    pub fn spawn(cmd: &mut std::process::Command) -> Process {
+        Process(cmd.spawn().unwrap_or_else(|e| panic!("cannot start {cmd:?}: {e}")))
     }
+}
+
+impl std::ops::Deref for Process {
+    type Target = std::process::Child;
+    fn deref(&self) -> &std::process::Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Process {
+    fn deref_mut(&mut self) -> &mut std::process::Child {
+        &mut self.0
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(None)) {
+            let _ = self.0.kill();
+        }
+        let _ = self.0.wait();
+    }
+}
+
+/// Sends `sig` (`libc::SIGKILL`, `libc::SIGTERM`, ...) to `pid`.
+pub fn signal(pid: u32, sig: i32) {
     // SAFETY: signalling a child process of the test.
-    unsafe { kill(pid as i32, sig) };
+    unsafe { libc::kill(pid as i32, sig) };
 }
 
 /// Waits up to `limit` for `cond`, polling.

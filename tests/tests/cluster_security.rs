@@ -140,26 +140,21 @@ fn learner_and_worker_train_under_tls_and_access_control() {
     std::fs::write(&cfg, "preset = \"es\"\nenv = \"Swimmer-v5\"\ngenerations = 3\nhidden = 16\n").unwrap();
     let run = dir.join("run");
     let log = std::fs::File::create(dir.join("learner.log")).unwrap();
-    let mut learner = Command::new(bin("aerl"))
-        .args(["train", "--config"])
-        .arg(&cfg)
-        .arg("--run-dir")
-        .arg(&run)
-        .arg("--zenoh-config")
-        .arg(&learner_cfg)
-        .stderr(log)
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut learner = aerl_tests::Process::spawn(
+        Command::new(bin("aerl"))
+            .args(["train", "--config"])
+            .arg(&cfg)
+            .arg("--run-dir")
+            .arg(&run)
+            .arg("--zenoh-config")
+            .arg(&learner_cfg)
+            .stderr(log)
+            .stdout(Stdio::null()),
+    );
     let wlog = std::fs::File::create(dir.join("worker.log")).unwrap();
-    let mut worker = Command::new(bin("aerl-worker"))
-        .args(["--slots", "2", "--zenoh-config"])
-        .arg(&worker_cfg)
-        .stderr(wlog)
-        .spawn()
-        .unwrap();
+    let mut worker = aerl_tests::Process::spawn(Command::new(bin("aerl-worker")).args(["--slots", "2", "--zenoh-config"]).arg(&worker_cfg).stderr(wlog));
     let done = wait_for(Duration::from_secs(120), || learner.try_wait().unwrap().is_some());
-    aerl_tests::signal(worker.id(), 15);
+    aerl_tests::signal(worker.id(), libc::SIGTERM);
     let _ = worker.wait();
     if !done {
         let _ = learner.kill();

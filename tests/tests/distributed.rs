@@ -9,12 +9,12 @@
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use aerl_proto::messages::{self, Outcome, TaskResult, TaskSpec, Transitions};
-use aerl_tests::{algorithm_rows, assets, bin, free_port, metrics, scratch, signal, wait_for};
+use aerl_tests::{Process, algorithm_rows, assets, bin, free_port, metrics, scratch, signal, wait_for};
 use zenoh::Wait;
 
 /// A small run's config file.
@@ -47,34 +47,26 @@ fn config(dir: &Path, preset: &str, env: &str, generations: u64, extra: &str) ->
 }
 
 /// `aerl train` with `cfg` into `run_dir`, with extra arguments; stderr goes to `run_dir.log`.
-fn learner(cfg: &Path, run_dir: &Path, args: &[&str]) -> Child {
+fn learner(cfg: &Path, run_dir: &Path, args: &[&str]) -> Process {
     let log = std::fs::File::create(run_dir.with_extension("log")).unwrap();
-    Command::new(bin("aerl"))
-        .arg("train")
-        .arg("--config")
-        .arg(cfg)
-        .arg("--run-dir")
-        .arg(run_dir)
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .unwrap()
+    Process::spawn(
+        Command::new(bin("aerl")).arg("train").arg("--config").arg(cfg).arg("--run-dir").arg(run_dir).args(args).stdout(Stdio::null()).stderr(log),
+    )
 }
 
 /// An `aerl-worker` connected to `port`, slowed by `sleep_us` per step.
-fn worker(port: u16, sleep_us: u64, log: &Path) -> Child {
+fn worker(port: u16, sleep_us: u64, log: &Path) -> Process {
     let log = std::fs::File::create(log).unwrap();
-    Command::new(bin("aerl-worker"))
-        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--slots", "1", "--step-sleep-us", &sleep_us.to_string()])
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .unwrap()
+    Process::spawn(
+        Command::new(bin("aerl-worker"))
+            .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--slots", "1", "--step-sleep-us", &sleep_us.to_string()])
+            .stdout(Stdio::null())
+            .stderr(log),
+    )
 }
 
 /// Waits for `child` (up to `limit`) and asserts it succeeded, showing its log if not.
-fn finish(mut child: Child, log: &Path, limit: Duration) {
+fn finish(mut child: Process, log: &Path, limit: Duration) {
     let done = wait_for(limit, || child.try_wait().unwrap().is_some());
     if !done {
         let _ = child.kill();
@@ -126,7 +118,7 @@ fn one_and_three_workers_give_the_same_run_as_in_process() {
         let c = aerl_master::config::Config::from_file(&cfg).unwrap();
         let ev = aerl_master::runtime::evaluator::InProcess::new(c.task().unwrap(), c.layout().unwrap(), &assets(), 2).unwrap();
         let local = dir.join(format!("{preset}-inprocess"));
-        let mut t = aerl_master::algo::trainer::Trainer::new(c, ev, Some(&local)).unwrap();
+        let mut t = aerl_master::algo::trainer::Trainer::new(c, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&local)).unwrap();
         assert!(t.run(|_| {}).unwrap());
         assert_eq!(algorithm_rows(&local), a, "{preset}: Zenoh workers and the in-process evaluator differ");
     }
@@ -145,7 +137,7 @@ fn killed_and_joining_workers_and_no_workers_leave_the_run_unchanged() {
     let mut a = worker(port, 3000, &dir.join("a.log"));
     assert!(wait_for(Duration::from_secs(60), || metrics(&run).len() >= 2), "no progress with worker a");
     // SIGKILL mid-generation: its task is lost and must be re-issued.
-    signal(a.id(), 9);
+    signal(a.id(), libc::SIGKILL);
     a.wait().unwrap();
     // With no worker at all the learner waits.
     std::thread::sleep(Duration::from_secs(2));
@@ -162,7 +154,7 @@ fn killed_and_joining_workers_and_no_workers_leave_the_run_unchanged() {
     let mut c = worker(port, 200, &dir.join("c.log"));
     finish(child, &log, Duration::from_secs(240));
     for w in [&mut b, &mut c] {
-        signal(w.id(), 15);
+        signal(w.id(), libc::SIGTERM);
         assert!(wait_for(Duration::from_secs(10), || w.try_wait().unwrap().is_some()), "a worker did not stop on SIGTERM");
         assert!(w.wait().unwrap().success(), "a worker exited badly on SIGTERM");
     }
@@ -267,7 +259,7 @@ fn bad_messages_from_another_client_change_nothing() {
         }
     }
     finish(child, &log, Duration::from_secs(240));
-    signal(w.id(), 15);
+    signal(w.id(), libc::SIGTERM);
     let _ = w.wait();
     assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "injected messages changed the run");
     let last = metrics(&run).pop().unwrap();
@@ -296,11 +288,11 @@ fn a_stalled_worker_times_out_and_its_task_is_reissued() {
     let mut b = worker(port, 3000, &dir.join("b.log"));
     assert!(wait_for(Duration::from_secs(60), || metrics(&run).len() >= 1), "no progress");
     // SIGSTOP: the worker keeps its connection and its token, and answers nothing.
-    signal(a.id(), 19);
+    signal(a.id(), libc::SIGSTOP);
     finish(child, &log, Duration::from_secs(240));
-    signal(a.id(), 18);
+    signal(a.id(), libc::SIGCONT);
     for w in [&mut a, &mut b] {
-        signal(w.id(), 15);
+        signal(w.id(), libc::SIGTERM);
         let _ = w.wait();
     }
     assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "a stalled worker changed the run");

@@ -3,30 +3,30 @@
 //! (failed while serving) or 2 (refused to start).
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use aerl_tests::{bin, free_port, scratch, signal, wait_for};
+use aerl_tests::{Process, bin, free_port, scratch, signal, wait_for};
 
-fn worker(port: u16, log: &Path) -> Child {
-    Command::new(bin("aerl-worker"))
-        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--slots", "1"])
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(log).unwrap())
-        .spawn()
-        .unwrap()
+fn worker(port: u16, log: &Path) -> Process {
+    Process::spawn(
+        Command::new(bin("aerl-worker"))
+            .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--slots", "1"])
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(log).unwrap()),
+    )
 }
 
 /// A learner on `port` with no local worker, running long enough for the test.
-fn learner(dir: &Path, port: u16, name: &str) -> Child {
-    Command::new(bin("aerl"))
-        .args(["train", "--preset", "es", "--env", "Swimmer-v5", "--generations", "100000", "--set", "hidden=8"])
-        .args(["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}"), "--run-dir"])
-        .arg(dir.join(name))
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join(format!("{name}.log"))).unwrap())
-        .spawn()
-        .unwrap()
+fn learner(dir: &Path, port: u16, name: &str) -> Process {
+    Process::spawn(
+        Command::new(bin("aerl"))
+            .args(["train", "--preset", "es", "--env", "Swimmer-v5", "--generations", "100000", "--set", "hidden=8"])
+            .args(["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}"), "--run-dir"])
+            .arg(dir.join(name))
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.join(format!("{name}.log"))).unwrap()),
+    )
 }
 
 fn log(path: &Path) -> String {
@@ -44,7 +44,7 @@ fn a_worker_waits_for_its_router_and_still_stops_on_sigterm() {
         log(&path)
     );
     assert!(log(&path).contains("waiting until the learner's router answers"), "{}", log(&path));
-    signal(w.id(), 15);
+    signal(w.id(), libc::SIGTERM);
     assert!(wait_for(Duration::from_secs(5), || w.try_wait().unwrap().is_some()), "a connecting worker ignored SIGTERM");
     assert_eq!(w.wait().unwrap().code(), Some(0), "{}", log(&path));
 }
@@ -57,7 +57,7 @@ fn a_worker_logs_when_it_connects_loses_and_regains_its_router() {
     let mut w = worker(port, &path);
     let mut first = learner(&dir, port, "first");
     assert!(wait_for(Duration::from_secs(30), || log(&path).contains("connected to the router")), "{}", log(&path));
-    signal(first.id(), 9);
+    signal(first.id(), libc::SIGKILL);
     first.wait().unwrap();
     assert!(wait_for(Duration::from_secs(30), || log(&path).contains("lost the router")), "the worker did not notice:\n{}", log(&path));
     let mut second = learner(&dir, port, "second");
@@ -72,10 +72,10 @@ fn a_worker_logs_when_it_connects_loses_and_regains_its_router() {
         "the second learner got no results:\n{}",
         log(&dir.join("second.log"))
     );
-    signal(w.id(), 15);
+    signal(w.id(), libc::SIGTERM);
     assert!(wait_for(Duration::from_secs(10), || w.try_wait().unwrap().is_some()));
     assert_eq!(w.wait().unwrap().code(), Some(0));
-    signal(second.id(), 9);
+    signal(second.id(), libc::SIGKILL);
     second.wait().unwrap();
 }
 
@@ -85,5 +85,68 @@ fn a_worker_refuses_bad_input_with_exit_status_2() {
         let out = Command::new(bin("aerl-worker")).args(&args).output().unwrap();
         assert_eq!(out.status.code(), Some(2), "aerl-worker {args:?}: {}", String::from_utf8_lossy(&out.stderr));
         assert!(!out.stderr.is_empty(), "aerl-worker {args:?} said nothing");
+    }
+}
+
+/// Waits up to 5 s for `p` to exit after its stop signal; its exit code (`None`: a signal ended it).
+fn exit_within_5_s(p: &mut Process, what: &str, log: &Path) -> Option<i32> {
+    let t = std::time::Instant::now();
+    assert!(wait_for(Duration::from_secs(5), || p.try_wait().unwrap().is_some()), "{what} did not exit within 5 s of SIGTERM:\n{}", self::log(log));
+    let code = p.wait().unwrap().code();
+    assert!(t.elapsed() < Duration::from_secs(5));
+    code
+}
+
+/// A worker connecting to a router that is not there, with backtraces on (capturing one holds a
+/// lock that an exit from a signal handler would wait for), stops on SIGTERM at any moment of its
+/// retries, every time: 50 workers, each signalled a few milliseconds later than the one before;
+/// every other one gets a second SIGTERM at once, which ends it with 130 if the first had not.
+#[test]
+fn sigterm_stops_a_connecting_worker_every_time() {
+    let dir = scratch("fleet-sigterm");
+    let port = free_port();
+    for k in 0..50u64 {
+        let path = dir.join(format!("worker-{k}.log"));
+        let mut w = Process::spawn(
+            Command::new(bin("aerl-worker"))
+                .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--slots", "1"])
+                .env("RUST_BACKTRACE", "1")
+                .stdout(Stdio::null())
+                .stderr(std::fs::File::create(&path).unwrap()),
+        );
+        assert!(wait_for(Duration::from_secs(10), || log(&path).contains("connecting")), "worker {k} did not start:\n{}", log(&path));
+        std::thread::sleep(Duration::from_millis(6 * k));
+        signal(w.id(), libc::SIGTERM);
+        if k % 2 == 1 {
+            signal(w.id(), libc::SIGTERM);
+        }
+        let code = exit_within_5_s(&mut w, &format!("worker {k}"), &path);
+        let allowed: &[i32] = if k % 2 == 1 { &[0, 130] } else { &[0] };
+        assert!(code.is_some_and(|c| allowed.contains(&c)), "worker {k} exited with {code:?}, expected {allowed:?}:\n{}", log(&path));
+    }
+}
+
+/// A learner waiting for workers that never come, backtraces on, stops on SIGTERM: it runs the
+/// generation's episodes itself, checkpoints and exits 0, within 5 s, every time.
+#[test]
+fn sigterm_stops_a_learner_waiting_for_workers() {
+    let dir = scratch("fleet-learner-sigterm");
+    for k in 0..5u64 {
+        let name = format!("run-{k}");
+        let path = dir.join(format!("{name}.log"));
+        let mut l = Process::spawn(
+            Command::new(bin("aerl"))
+                .args(["train", "--preset", "es", "--env", "Swimmer-v5", "--generations", "100", "--set", "hidden=8"])
+                .args(["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{}", free_port()), "--run-dir"])
+                .arg(dir.join(&name))
+                .env("RUST_BACKTRACE", "1")
+                .stdout(Stdio::null())
+                .stderr(std::fs::File::create(&path).unwrap()),
+        );
+        assert!(wait_for(Duration::from_secs(20), || log(&path).contains("waiting for workers")), "learner {k} did not start:\n{}", log(&path));
+        std::thread::sleep(Duration::from_millis(100 * k));
+        signal(l.id(), libc::SIGTERM);
+        assert_eq!(exit_within_5_s(&mut l, &format!("learner {k}"), &path), Some(0), "{}", log(&path));
+        assert!(dir.join(&name).join("checkpoint-00000001.ckpt").is_file(), "learner {k} stopped without its checkpoint:\n{}", log(&path));
     }
 }

@@ -16,7 +16,8 @@ use clap::Parser;
     after_help = "It waits (and says so) until the router answers, and logs when it loses and regains it.\n\n\
                   Exit status: 0 stopped by SIGTERM/SIGINT (its running episodes finished and answered); \
                   1 failed while serving (restarting it is right); 2 refused to start: bad arguments, \
-                  asset directory or Zenoh config (restarting it will not help)."
+                  asset directory or Zenoh config (restarting it will not help); 130 a second SIGTERM/SIGINT \
+                  ended it at once."
 )]
 struct Args {
     /// The router to connect to, e.g. tcp/10.0.0.5:7447 (repeatable).
@@ -64,10 +65,12 @@ fn options(args: Args) -> anyhow::Result<Options> {
 }
 
 fn main() -> ExitCode {
+    // First of all, so that a SIGTERM at any moment after start stops the worker with status 0.
+    let signals = aerl_worker::signals::install();
     let args = Args::parse();
     aerl_worker::session::init_logs(args.log_json);
     aerl_worker::mujoco_log::install();
-    let opts = match options(args).and_then(|o| aerl_worker::signals::install().map(|()| o).map_err(Into::into)) {
+    let opts = match signals.map_err(anyhow::Error::from).and_then(|()| options(args)) {
         Ok(o) => o,
         Err(e) => {
             tracing::error!("aerl-worker: {e:#}");

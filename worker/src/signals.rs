@@ -1,34 +1,39 @@
 //! SIGINT/SIGTERM as a flag: the first signal asks the process to stop at its next safe point
 //! (the learner after a checkpoint, a worker after its running episodes); a second signal of
-//! either kind ends the process at once.
+//! either kind ends the process at once with status 130, by `_exit` (async-signal-safe: no
+//! atexit handlers, no locks, whatever the process was doing when the signal came).
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 
-static STOP: AtomicBool = AtomicBool::new(false);
+use signal_hook::consts::{SIGINT, SIGTERM};
 
-/// Installs the handlers of SIGINT and SIGTERM.
+/// The exit status of a process ended by a second signal.
+pub const SECOND_SIGNAL_STATUS: i32 = 130;
+
+static STOP: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+
+fn flag() -> &'static Arc<AtomicBool> {
+    STOP.get_or_init(|| Arc::new(AtomicBool::new(false)))
+}
+
+/// Installs the handlers of SIGINT and SIGTERM (once per process; again is a no-op).
 pub fn install() -> std::io::Result<()> {
-    extern "C" fn on_signal(_: i32) {
-        if STOP.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
+    static INSTALLED: OnceLock<()> = OnceLock::new();
+    if INSTALLED.get().is_some() {
+        return Ok(());
     }
-    for sig in [2, 15] {
-        // SAFETY: the handler only touches an atomic and may exit the process.
-        let r = unsafe { libc_signal(sig, on_signal as extern "C" fn(i32) as usize) };
-        if r == usize::MAX {
-            return Err(std::io::Error::last_os_error());
-        }
+    for sig in [SIGINT, SIGTERM] {
+        // The shutdown hook first: it only fires when the flag is already set, by an earlier
+        // signal; then the hook that sets it. Both only touch an atomic, or call `_exit`.
+        signal_hook::flag::register_conditional_shutdown(sig, SECOND_SIGNAL_STATUS, flag().clone())?;
+        signal_hook::flag::register(sig, flag().clone())?;
     }
+    let _ = INSTALLED.set(());
     Ok(())
 }
 
 /// Whether a stop was asked for.
 pub fn stop_requested() -> bool {
-    STOP.load(Ordering::SeqCst)
-}
-
-unsafe extern "C" {
-    #[link_name = "signal"]
-    fn libc_signal(signum: i32, handler: usize) -> usize;
+    flag().load(Ordering::SeqCst)
 }

@@ -1,8 +1,10 @@
 //! The algorithm, readable against the paper: [`trainer`] is Algorithm 2's generation loop;
 //! [`sac`] is SAC v2 with the policy direction (Eq. 7-12) and [`replay`] its buffer; [`es`] the
-//! centered ranks, the ES gradient and Adam; [`population`] the composition, mirrored pairs,
-//! ranking and crossover; [`adaptive`] Eq. 6 and `RL_Flag`; [`schedule`] Eq. 13.
+//! centered ranks and the ES gradient; [`adam`] the optimizer of both; [`population`] the
+//! composition, mirrored pairs, ranking and crossover; [`adaptive`] Eq. 6 and `RL_Flag`;
+//! [`schedule`] Eq. 13.
 
+pub mod adam;
 pub mod adaptive;
 pub mod es;
 pub mod population;

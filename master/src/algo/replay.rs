@@ -6,7 +6,7 @@ use aerl_proto::noise::NoiseRng;
 use aerl_worker::Transitions;
 use tch::{Device, Tensor};
 
-use crate::algo::sac::Batch;
+use crate::algo::sac::Minibatch;
 
 /// Which rollouts a transition came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -159,14 +159,14 @@ impl Replay {
 
     /// A uniform minibatch of `size` transitions (with replacement), as tensors on `device`: the
     /// slots are drawn first, then gathered.
-    pub fn sample(&mut self, size: usize, device: Device) -> Batch {
+    pub fn sample(&mut self, size: usize, device: Device) -> Minibatch {
         assert!(self.len > 0, "cannot sample an empty replay buffer");
         let slots: Vec<usize> = (0..size).map(|_| (self.rng.uniform() * self.len as f64) as usize).collect();
         let [obs, act, next_obs, reward, terminated] = self.gather(&slots);
         let (o, a) = (self.obs_dim as i64, self.act_dim as i64);
         let t = |v: &[f32], w: i64| Tensor::from_slice(v).view([size as i64, w]).to_device(device);
         let col = |v: &[f32]| Tensor::from_slice(v).to_device(device);
-        Batch { obs: t(&obs, o), act: t(&act, a), reward: col(&reward), next_obs: t(&next_obs, o), terminated: col(&terminated) }
+        Minibatch { obs: t(&obs, o), act: t(&act, a), reward: col(&reward), next_obs: t(&next_obs, o), terminated: col(&terminated) }
     }
 
     /// The rows of `slots`, field by field: `[s, a, s', r, terminated (0 or 1)]`, each row's cache

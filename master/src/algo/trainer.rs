@@ -29,7 +29,9 @@ use crate::algo::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
 use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
 use crate::algo::population::{Composition, Kind, Slot, ranks};
 use crate::algo::replay::{Replay, Source};
+use crate::algo::sac::networks::uniform_init;
 use crate::algo::sac::{Direction, Sac, SacParams, UpdateStats};
+use crate::learner::LearnerDevice;
 use crate::algo::schedule::mutation_rate;
 
 /// Streams of the run seed (`derive_seed(seed, stream)`), one per use, so that adding draws to
@@ -107,13 +109,13 @@ pub struct Trainer<E: Evaluator> {
 }
 
 impl<E: Evaluator> Trainer<E> {
-    /// A trainer for `cfg` (validated here) on `evaluator`; with `run_dir` it writes the resolved
-    /// config, the metrics (see [`crate::outputs::metrics`]) and the policies there.
-    pub fn new(cfg: Config, evaluator: E, run_dir: Option<&Path>) -> anyhow::Result<Self> {
+    /// A trainer for `cfg` (validated here) with its SAC learner on `device`, its rollouts on
+    /// `evaluator`; with `run_dir` it writes the resolved config, the metrics (see
+    /// [`crate::outputs::metrics`]) and the policies there.
+    pub fn new(cfg: Config, device: LearnerDevice, evaluator: E, run_dir: Option<&Path>) -> anyhow::Result<Self> {
         cfg.validate()?;
         let layout = cfg.layout()?;
         let sac = if cfg.uses_sac() {
-            let device = crate::algo::sac::select_device(&cfg.device)?;
             let params = SacParams { lr: cfg.beta_rl, gamma: cfg.gamma, tau: cfg.tau, direction: cfg.direction, kappa: cfg.kappa };
             Some(Sac::new(layout, params, device, derive_seed(cfg.seed, stream::NETWORKS))?)
         } else {
@@ -129,8 +131,7 @@ impl<E: Evaluator> Trainer<E> {
                 let mut rng = NoiseRng::new(derive_seed(cfg.seed, stream::ES_INIT));
                 let mut m = vec![0f32; layout.individual_len()];
                 for l in layout.individual_layers() {
-                    let bound = 1.0 / (l.inputs as f64).sqrt();
-                    m[l.offset..l.end()].iter_mut().for_each(|v| *v = rng.uniform_in(-bound, bound) as f32);
+                    uniform_init(&mut rng, l.inputs, &mut m[l.offset..l.end()]);
                 }
                 m
             }
@@ -175,9 +176,9 @@ impl<E: Evaluator> Trainer<E> {
     /// Continues the run in `run_dir` from `state`, read from `checkpoint` (see
     /// [`crate::outputs::checkpoint::read`], which checks it against the run's config): the config is the
     /// run's `config.toml`, and `metrics.jsonl` is cut back to the checkpoint's generation.
-    pub fn resume(evaluator: E, run_dir: &Path, state: TrainerState, checkpoint: &Path) -> anyhow::Result<Self> {
+    pub fn resume(device: LearnerDevice, evaluator: E, run_dir: &Path, state: TrainerState, checkpoint: &Path) -> anyhow::Result<Self> {
         let (cfg, _) = crate::outputs::run_config(run_dir)?;
-        let mut t = Trainer::new(cfg, evaluator, None)?;
+        let mut t = Trainer::new(cfg, device, evaluator, None)?;
         t.restore(state)?;
         // Keep the rows of the generations the checkpoint holds; later rows are recomputed.
         t.metrics = Some(Metrics::resume(run_dir, t.generation).with_context(|| format!("resuming from {}", checkpoint.display()))?);

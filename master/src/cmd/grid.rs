@@ -48,9 +48,12 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
             }
         }
     }
+    anyhow::ensure!(!plan.is_empty(), "the grid has no cells: give --presets, --envs and --seeds");
+    // Every cell has the same settings but preset, task and seed: one device for all.
+    let device = crate::learner::prepare(&plan[0].device)?;
+    aerl_worker::signals::install()?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let (session, _workers) = start_session(&args.workers, &assets, &args.out.join("workers"))?;
-    aerl_worker::signals::install()?;
     let total = plan.len();
     for (k, cfg) in plan.into_iter().enumerate() {
         let dir = args.out.join(format!("{}-{}-s{}", cfg.preset, cfg.env, cfg.seed));
@@ -68,12 +71,12 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
             let (on_disk, hash) = crate::outputs::run_config(&dir)?;
             let state = crate::outputs::checkpoint::read(&ckpt, hash)?;
             eprintln!("aerl grid: {label}: resuming from {}", ckpt.display());
-            Trainer::resume(evaluator(&session, &on_disk, &assets)?, &dir, state, &ckpt)?
+            Trainer::resume(device, evaluator(&session, &on_disk, &assets)?, &dir, state, &ckpt)?
         } else {
             anyhow::ensure!(rows == 0, "{} holds {rows} generations but no checkpoint; remove it to run the cell again", dir.display());
             eprintln!("aerl grid: {label} -> {}", dir.display());
             let ev = evaluator(&session, &cfg, &assets)?;
-            Trainer::new(cfg, ev, Some(&dir))?
+            Trainer::new(cfg, device, ev, Some(&dir))?
         };
         let from = trainer.generation();
         if !trainer.run(progress(generations, from)).context(Failed)? {

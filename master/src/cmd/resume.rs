@@ -50,10 +50,11 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
         }
     };
     let assets = assets_dir(&args.assets)?;
+    let device = crate::learner::prepare(&cfg.device)?;
+    aerl_worker::signals::install()?;
     let (session, _workers) = start_session(&args.workers, &assets, &args.run_dir.join("workers"))?;
     let evaluator = evaluator(&session, &cfg, &assets)?;
-    let mut trainer = Trainer::resume(evaluator, &args.run_dir, state, &chosen)?;
-    aerl_worker::signals::install()?;
+    let mut trainer = Trainer::resume(device, evaluator, &args.run_dir, state, &chosen)?;
     eprintln!("aerl resume: {} from generation {} -> {}", args.run_dir.display(), trainer.generation(), cfg.generations);
     let done = trainer.run(progress(cfg.generations, trainer.generation())).context(Failed)?;
     finish(done, &args.run_dir);

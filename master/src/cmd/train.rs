@@ -64,13 +64,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             run_dir.display()
         );
     }
+    let device = crate::learner::prepare(&cfg.device)?;
+    // From here a SIGTERM stops the run at its next generation's end, after a checkpoint.
+    aerl_worker::signals::install()?;
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
     let (session, _workers) = start_session(&args.workers, &assets, &run_dir.join("workers"))?;
     let evaluator = evaluator(&session, &cfg, &assets)?;
     let generations = cfg.generations;
     eprintln!("aerl train: {} on {} (seed {}), {generations} generations -> {}", cfg.preset, cfg.env, cfg.seed, run_dir.display());
-    let mut trainer = Trainer::new(cfg, evaluator, Some(&run_dir))?;
-    aerl_worker::signals::install()?;
+    let mut trainer = Trainer::new(cfg, device, evaluator, Some(&run_dir))?;
     let done = trainer.run(progress(generations, 0)).context(Failed)?;
     finish(done, &run_dir);
     Ok(())

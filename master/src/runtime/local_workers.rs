@@ -55,7 +55,7 @@ impl LocalWorkers {
             unsafe {
                 use std::os::unix::process::CommandExt;
                 cmd.pre_exec(|| {
-                    prctl(PR_SET_PDEATHSIG, SIGTERM as u64);
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
                     Ok(())
                 });
             }
@@ -76,7 +76,7 @@ impl Drop for LocalWorkers {
     fn drop(&mut self) {
         for c in &self.children {
             // SAFETY: signalling our own child by pid.
-            unsafe { kill(c.id() as i32, SIGTERM) };
+            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
         }
         let deadline = Instant::now() + Duration::from_secs(5);
         for c in &mut self.children {
@@ -87,12 +87,4 @@ impl Drop for LocalWorkers {
             let _ = c.wait();
         }
     }
-}
-
-const PR_SET_PDEATHSIG: i32 = 1;
-const SIGTERM: i32 = 15;
-
-unsafe extern "C" {
-    fn prctl(option: i32, ...) -> i32;
-    fn kill(pid: i32, sig: i32) -> i32;
 }
