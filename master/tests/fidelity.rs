@@ -15,7 +15,8 @@ use std::cell::RefCell;
 use std::collections::HashMap;
 use std::rc::Rc;
 
-use aerl_master::algo::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
+use aerl_master::algo::adam::Adam;
+use aerl_master::algo::es::{Member, NoiseTable, centered_ranks, gradient};
 use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::{Config, EsGradientOver};
 use aerl_master::outputs::metrics::Row;
@@ -209,7 +210,7 @@ fn the_es_update_takes_complete_pairs_only_for_every_n_rl() {
             let dim = before.mean.len();
             let noise = NoiseTable::new(tasks.iter().map(|t| t.noise_seed), dim);
             let mut want = before.mean.clone();
-            let mut adam = Adam::new(dim, cfg.beta_es as f32);
+            let mut adam = Adam::new(dim, cfg.beta_es);
             if !members.is_empty() {
                 let u = centered_ranks(&members.iter().map(|&i| out[i].fitness).collect::<Vec<_>>());
                 let m: Vec<Member> =
@@ -217,7 +218,7 @@ fn the_es_update_takes_complete_pairs_only_for_every_n_rl() {
                 adam.ascend(&mut want, &gradient(&m, cfg.lambda_start, &noise));
             }
             assert!(after.mean == want, "{label}: the ES mean is not one Adam step on the complete pairs' gradient");
-            assert_eq!(after.es_adam.steps(), adam.steps(), "{label}: an ES step without a complete pair");
+            assert_eq!(after.es_adam.t, adam.t, "{label}: an ES step without a complete pair");
 
             // Every individual, lone or not, is ranked; the elites are the top ones, exactly.
             let mut ranks = row.ranks.clone();

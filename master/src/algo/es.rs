@@ -1,6 +1,6 @@
-//! The ES update: centered ranks over the evaluated individuals, the search gradient
-//! `g = 1 / (N * lambda) * sum_i u_i * s_i * eps_i` (noise regenerated from the seeds), and Adam
-//! ascent on the ES mean with learning rate `beta_ES`.
+//! The ES update: centered ranks over the evaluated individuals and the search gradient
+//! `g = 1 / (N * lambda) * sum_i u_i * s_i * eps_i` (noise regenerated from the seeds), which the
+//! trainer ascends on the ES mean with Adam ([`crate::algo::adam`]) at learning rate `beta_ES`.
 
 use std::collections::HashMap;
 
@@ -111,72 +111,6 @@ unsafe fn weighted_sum_avx2(terms: &[(f64, &[f32])], scale: f64, out: &mut [f32]
     weighted_sum(terms, scale, out)
 }
 
-/// Adam (Kingma & Ba) for gradient *ascent* on a parameter vector.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Adam {
-    /// Learning rate (`beta_ES`).
-    pub lr: f32,
-    pub beta1: f32,
-    pub beta2: f32,
-    pub epsilon: f32,
-    /// First and second moment estimates.
-    m: Vec<f32>,
-    v: Vec<f32>,
-    /// Steps taken.
-    t: u32,
-}
-
-impl Adam {
-    /// Adam with the usual betas (0.9, 0.999) and epsilon 1e-8, for `dim` parameters.
-    pub fn new(dim: usize, lr: f32) -> Self {
-        Adam { lr, beta1: 0.9, beta2: 0.999, epsilon: 1e-8, m: vec![0.0; dim], v: vec![0.0; dim], t: 0 }
-    }
-
-    /// `theta += lr * m_hat / (sqrt(v_hat) + epsilon)` for the ascent direction `grad`.
-    pub fn ascend(&mut self, theta: &mut [f32], grad: &[f32]) {
-        assert!(theta.len() == self.m.len() && grad.len() == self.m.len(), "Adam: dimension mismatch");
-        self.t += 1;
-        let bc1 = 1.0 - (self.beta1 as f64).powi(self.t as i32);
-        let bc2 = 1.0 - (self.beta2 as f64).powi(self.t as i32);
-        let step = (self.lr as f64 * bc2.sqrt() / bc1) as f32;
-        let c = [self.beta1, self.beta2, step, self.epsilon];
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: this CPU has AVX2.
-            return unsafe { ascent_avx2(c, theta, &mut self.m, &mut self.v, grad) };
-        }
-        ascent(c, theta, &mut self.m, &mut self.v, grad)
-    }
-
-    /// Steps taken so far.
-    pub fn steps(&self) -> u32 {
-        self.t
-    }
-}
-
-/// [`Adam::ascend`]'s arithmetic, elementwise (`c = [beta1, beta2, step, epsilon]`). Written once,
-/// compiled for the baseline vector unit and for AVX2 ([`ascent_avx2`]): the same operations in
-/// the same order, so the same bits.
-#[inline(always)]
-fn ascent(c: [f32; 4], theta: &mut [f32], m: &mut [f32], v: &mut [f32], grad: &[f32]) {
-    let [beta1, beta2, step, epsilon] = c;
-    for (((t, m), v), &g) in theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(grad) {
-        *m = beta1 * *m + (1.0 - beta1) * g;
-        *v = beta2 * *v + (1.0 - beta2) * g * g;
-        *t += step * *m / (v.sqrt() + epsilon);
-    }
-}
-
-/// [`ascent`] in AVX2's 8-wide vectors.
-///
-/// # Safety
-/// The CPU has AVX2.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn ascent_avx2(c: [f32; 4], theta: &mut [f32], m: &mut [f32], v: &mut [f32], grad: &[f32]) {
-    ascent(c, theta, m, v, grad)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -208,8 +142,7 @@ mod tests {
     }
 
     /// The blocked sum is the plain one bit for bit (f64, member order, a zero-utility member
-    /// skipped), on every vector unit, over a length that is no multiple of the block; and so is
-    /// Adam's ascent.
+    /// skipped), on every vector unit, over a length that is no multiple of the block.
     #[test]
     fn the_vector_paths_give_the_plain_loops_bits() {
         let dim = 1000 + 7;
@@ -232,32 +165,12 @@ mod tests {
         weighted_sum(&terms, scale, &mut portable);
         assert_eq!(portable, plain);
 
-        let (mut adam, mut theta) = (Adam::new(dim, 0.01), noise.get(10).to_vec());
-        let (mut m, mut v, mut plain_theta) = (vec![0f32; dim], vec![0f32; dim], theta.clone());
-        for step in 1..=3 {
-            let g = &plain;
-            adam.ascend(&mut theta, g);
-            let bc = |b: f32| 1.0 - (b as f64).powi(step);
-            let lr = (0.01f32 as f64 * bc(0.999).sqrt() / bc(0.9)) as f32;
-            for i in 0..dim {
-                m[i] = 0.9 * m[i] + (1.0 - 0.9) * g[i];
-                v[i] = 0.999 * v[i] + (1.0 - 0.999) * g[i] * g[i];
-                plain_theta[i] += lr * m[i] / (v[i].sqrt() + 1e-8);
-            }
-        }
-        assert_eq!(theta, plain_theta);
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             let mut wide = vec![0f32; dim];
             // SAFETY: this CPU has AVX2.
             unsafe { weighted_sum_avx2(&terms, scale, &mut wide) };
             assert_eq!(wide, plain);
-            let (mut t1, mut t2) = (plain.clone(), plain.clone());
-            let (mut m1, mut v1, mut m2, mut v2) = (m.clone(), v.clone(), m.clone(), v.clone());
-            ascent([0.9, 0.999, 0.003, 1e-8], &mut t1, &mut m1, &mut v1, noise.get(11));
-            // SAFETY: as above.
-            unsafe { ascent_avx2([0.9, 0.999, 0.003, 1e-8], &mut t2, &mut m2, &mut v2, noise.get(11)) };
-            assert_eq!((t1, m1, v1), (t2, m2, v2));
         }
     }
 
@@ -269,7 +182,7 @@ mod tests {
         let target: Vec<f32> = (0..dim).map(|i| (i as f32 * 0.37).sin()).collect();
         let f = |x: &[f32]| -x.iter().zip(&target).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>();
         let mut theta = vec![0f32; dim];
-        let mut adam = Adam::new(dim, 0.05);
+        let mut adam = crate::algo::adam::Adam::new(dim, 0.05);
         let (lambda, n) = (0.05f32, 40usize);
         let start = f(&theta);
         let mut x = vec![0f32; dim];
@@ -296,7 +209,7 @@ mod tests {
         }
         let end = f(&theta);
         assert!(end > 0.01 * start, "ES did not converge: {start} -> {end}");
-        assert_eq!(adam.steps(), 300);
+        assert_eq!(adam.t, 300);
     }
 
     #[test]
@@ -309,13 +222,5 @@ mod tests {
             perturb(&base, seed, scale, &mut b);
             assert_eq!(a, b, "seed {seed} scale {scale}");
         }
-    }
-
-    #[test]
-    fn adam_first_step_is_lr_times_sign() {
-        let mut theta = [1.0f32, -1.0, 0.0];
-        let mut adam = Adam::new(3, 0.01);
-        adam.ascend(&mut theta, &[2.0, -0.5, 0.0]);
-        assert!((theta[0] - 1.01).abs() < 1e-6 && (theta[1] + 1.01).abs() < 1e-6 && theta[2] == 0.0, "{theta:?}");
     }
 }

@@ -25,7 +25,8 @@ use anyhow::Context;
 use crate::algo::adaptive::Adaptive;
 use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
 use crate::outputs::metrics::{Metrics, Row};
-use crate::algo::es::{Adam, Member, NoiseTable, centered_ranks, gradient};
+use crate::algo::adam::Adam;
+use crate::algo::es::{Member, NoiseTable, centered_ranks, gradient};
 use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
 use crate::algo::population::{Composition, Kind, Slot, ranks};
 use crate::algo::replay::{Replay, Source};
@@ -148,7 +149,7 @@ impl<E: Evaluator> Trainer<E> {
         Ok(Trainer {
             layout,
             evaluator,
-            es_adam: Adam::new(layout.individual_len(), cfg.beta_es as f32),
+            es_adam: Adam::new(layout.individual_len(), cfg.beta_es),
             last_best: mean.clone(),
             mean,
             sac,
