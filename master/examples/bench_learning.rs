@@ -34,7 +34,7 @@ fn main() -> anyhow::Result<()> {
             cfg.env = env.clone();
             cfg.seed = seed;
             cfg.eval_episodes = 0; // score once at the end, outside the step budget
-            let ev = InProcess::new(cfg.task()?, cfg.layout()?, &assets, 1)?;
+            let ev = InProcess::new(cfg.env_id()?, cfg.layout()?, &assets, 1)?;
             let mut t = Trainer::new(cfg.clone(), device, ev, None)?;
             let t0 = std::time::Instant::now();
             let mut last = None;
@@ -43,7 +43,7 @@ fn main() -> anyhow::Result<()> {
             }
             let actor = t.sac().unwrap().actor_blob();
             let n = cfg.layout()?.individual_len();
-            let mut ev = InProcess::new(cfg.task()?, cfg.layout()?, &assets, 0)?;
+            let mut ev = InProcess::new(cfg.env_id()?, cfg.layout()?, &assets, 0)?;
             let blob: Arc<[f32]> = Arc::from(&actor[..n]);
             let tasks: Vec<EvalTask> = (0..10)
                 .map(|k| EvalTask::unmutated(blob.clone().into(), Mode::Deterministic, 1_000_000 + k, false))

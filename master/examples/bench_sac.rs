@@ -16,7 +16,7 @@ use aerl_master::algo::replay::{Replay, Source};
 use aerl_master::algo::sac::{Direction, Sac, SacParams};
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
-use aerl_worker::{Task, Transitions};
+use aerl_worker::{EnvId, Transitions};
 use tch::Device;
 
 fn arg(name: &str, default: &str) -> String {
@@ -25,14 +25,14 @@ fn arg(name: &str, default: &str) -> String {
 }
 
 fn main() -> anyhow::Result<()> {
-    let task: Task = arg("--env", "HalfCheetah-v5").parse()?;
+    let env: EnvId = arg("--env", "HalfCheetah-v5").parse()?;
     let updates: usize = arg("--updates", "1000").parse()?;
     let threads: i32 = arg("--threads", "2").parse()?;
     let device_name = arg("--device", "cpu");
     let learner = aerl_master::learner::prepare(&device_name)?;
     let device = learner.device();
     let hidden: usize = arg("--hidden", "256").parse()?;
-    let layout = PolicyLayout { hidden: [hidden; 2], ..PolicyLayout::paper(task.obs_dim(), task.act_dim()) };
+    let layout = PolicyLayout { hidden: [hidden; 2], ..PolicyLayout::paper(env.obs_dim(), env.act_dim()) };
     let params = SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction: Direction::None, kappa: 0.0 };
     let mut sac = Sac::new(layout, params, learner, 0)?;
     // The learner runs torch single-threaded and its own halves on up to two threads.
@@ -73,7 +73,7 @@ fn main() -> anyhow::Result<()> {
             .collect()
     };
     let first = run_ours();
-    println!("{} on {device_name}, {threads} threads, batch 256, ({hidden}, {hidden}) networks, {BLOCKS} blocks of {block} updates", task.id());
+    println!("{} on {device_name}, {threads} threads, batch 256, ({hidden}, {hidden}) networks, {BLOCKS} blocks of {block} updates", env.id());
     let ours = Rates::of(first.iter().copied());
     println!("AERL SAC  {ours} (before the peer)");
     // The floor and the machine's throughput: torch's own threads, as many as the update had.
@@ -94,7 +94,7 @@ fn main() -> anyhow::Result<()> {
     let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-sac.sh");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/sb3_sac.py");
     let out = Command::new(python)
-        .args([peer, task.id(), &updates.to_string(), &threads.to_string(), &device_name, &BLOCKS.to_string(), &hidden.to_string()])
+        .args([peer, env.id(), &updates.to_string(), &threads.to_string(), &device_name, &BLOCKS.to_string(), &hidden.to_string()])
         .output()?;
     anyhow::ensure!(out.status.success(), "sb3_sac.py failed: {}", String::from_utf8_lossy(&out.stderr));
     let sb3 = String::from_utf8_lossy(&out.stdout);

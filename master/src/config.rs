@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::str::FromStr;
 
-use aerl_worker::Task;
+use aerl_worker::EnvId;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 
@@ -287,19 +287,19 @@ impl Config {
 
     /// The policy network's layout for this configuration's task.
     pub fn layout(&self) -> anyhow::Result<aerl_proto::layout::PolicyLayout> {
-        let task = self.task()?;
-        Ok(aerl_proto::layout::PolicyLayout { obs_dim: task.obs_dim(), act_dim: task.act_dim(), hidden: [self.hidden, self.hidden] })
+        let env = self.env_id()?;
+        Ok(aerl_proto::layout::PolicyLayout { obs_dim: env.obs_dim(), act_dim: env.act_dim(), hidden: [self.hidden, self.hidden] })
     }
 
     /// The task this configuration trains on.
-    pub fn task(&self) -> anyhow::Result<Task> {
-        Ok(Task::from_str(&self.env)?)
+    pub fn env_id(&self) -> anyhow::Result<EnvId> {
+        Ok(EnvId::from_str(&self.env)?)
     }
 
     /// Refuses values no run can use, naming the key and the allowed range.
     pub fn validate(&self) -> anyhow::Result<()> {
         Config::preset(&self.preset)?;
-        self.task()?;
+        self.env_id()?;
         let unit = |k: &str, v: f64| -> anyhow::Result<()> {
             if !(0.0..=1.0).contains(&v) {
                 bail!("{k} = {v} is outside [0, 1]");

@@ -4,7 +4,7 @@
 use aerl_master::config::Config;
 use aerl_master::outputs::policy_file;
 use aerl_proto::layout::PolicyLayout;
-use aerl_worker::Task;
+use aerl_worker::EnvId;
 
 #[test]
 fn aerl_train_writes_config_metrics_and_policies() {
@@ -40,11 +40,11 @@ fn aerl_train_writes_config_metrics_and_policies() {
 
 #[test]
 fn aerl_eval_prints_the_deterministic_returns() {
-    let task = Task::Swimmer;
-    let layout = PolicyLayout { obs_dim: task.obs_dim(), act_dim: task.act_dim(), hidden: [16, 16] };
+    let id = EnvId::Swimmer;
+    let layout = PolicyLayout { obs_dim: id.obs_dim(), act_dim: id.act_dim(), hidden: [16, 16] };
     let individual = vec![0.01f32; layout.individual_len()];
     let path = std::env::temp_dir().join(format!("aerl-eval-{}.safetensors", std::process::id()));
-    policy_file::write(&path, layout, &individual, task).unwrap();
+    policy_file::write(&path, layout, &individual, id).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_aerl")).arg("eval").arg(&path).args(["--episodes", "3"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);

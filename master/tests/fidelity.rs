@@ -21,7 +21,7 @@ use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::{Config, EsGradientOver};
 use aerl_master::outputs::metrics::Row;
 use aerl_master::runtime::evaluator::{Batch, EvalTask, Evaluator, InProcess};
-use aerl_worker::{Mode, Rollout, Task};
+use aerl_worker::{Mode, Rollout, EnvId};
 
 fn assets() -> std::path::PathBuf {
     std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run through scripts/test.sh"))
@@ -56,7 +56,7 @@ impl Evaluator for Recording {
 
 fn small(preset: &str) -> Config {
     let mut c = Config::preset(preset).unwrap();
-    c.env = Task::Hopper.id().into();
+    c.env = EnvId::Hopper.id().into();
     c.hidden = 16;
     c.start_steps = 100;
     c.batch_size = 16;
@@ -68,7 +68,7 @@ fn small(preset: &str) -> Config {
 
 fn trainer(cfg: &Config) -> (Trainer<Recording>, Log) {
     let log: Log = Rc::default();
-    let ev = Recording { inner: InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap(), submitted: HashMap::new(), log: log.clone() };
+    let ev = Recording { inner: InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap(), submitted: HashMap::new(), log: log.clone() };
     (Trainer::new(cfg.clone(), aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap(), log)
 }
 

@@ -16,11 +16,11 @@ use std::sync::Arc;
 use aerl_master::config::Config;
 use aerl_master::runtime::evaluator::{EvalTask, Evaluator, InProcess};
 use aerl_master::algo::trainer::Trainer;
-use aerl_worker::{Mode, Task};
+use aerl_worker::{Mode, EnvId};
 
 fn config(preset: &str, seed: u64) -> Config {
     let mut c = Config::preset(preset).unwrap();
-    c.env = Task::InvertedPendulum.id().into();
+    c.env = EnvId::InvertedPendulum.id().into();
     c.seed = seed;
     c.hidden = 64;
     c.start_steps = 1000;
@@ -30,14 +30,14 @@ fn config(preset: &str, seed: u64) -> Config {
 
 fn trainer(cfg: Config) -> Trainer<InProcess> {
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run through scripts/test.sh"));
-    let evaluator = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets, 0).unwrap();
+    let evaluator = InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets, 0).unwrap();
     Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), evaluator, None).unwrap()
 }
 
 /// Mean deterministic return of `individual` over 5 episodes never used in training.
 fn mean_return(cfg: &Config, individual: &[f32]) -> f64 {
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").unwrap());
-    let mut ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets, 0).unwrap();
+    let mut ev = InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets, 0).unwrap();
     let blob: Arc<[f32]> = Arc::from(individual);
     let tasks: Vec<EvalTask> = (0..5)
         .map(|k| EvalTask::unmutated(blob.clone().into(), Mode::Deterministic, 0xe7a1 + k, false))

@@ -5,7 +5,7 @@ use aerl_master::config::Config;
 use aerl_master::runtime::evaluator::InProcess;
 use aerl_master::algo::trainer::Trainer;
 use aerl_master::outputs::metrics::Row;
-use aerl_worker::Task;
+use aerl_worker::EnvId;
 
 fn assets() -> std::path::PathBuf {
     std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run through scripts/test.sh"))
@@ -13,7 +13,7 @@ fn assets() -> std::path::PathBuf {
 
 fn small(preset: &str) -> Config {
     let mut c = Config::preset(preset).unwrap();
-    c.env = Task::Hopper.id().into();
+    c.env = EnvId::Hopper.id().into();
     c.hidden = 32;
     c.start_steps = 200;
     c.batch_size = 32;
@@ -29,7 +29,7 @@ fn order(kind: &str) -> usize {
 }
 
 fn rows(cfg: Config) -> Vec<Row> {
-    let ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
+    let ev = InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
     let mut t = Trainer::new(cfg.clone(), aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap();
     (0..cfg.generations).map(|_| t.step().unwrap()).collect()
 }
@@ -145,7 +145,7 @@ fn a_budget_of_updates_ends_the_run() {
     let mut cfg = small("sac");
     cfg.generations = 100_000;
     cfg.max_sac_updates = 300;
-    let ev = InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 1).unwrap();
+    let ev = InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 1).unwrap();
     let mut t = Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap();
     let mut rows = Vec::new();
     assert!(t.run(|r| rows.push(r.clone())).unwrap(), "the run ends by its budget");

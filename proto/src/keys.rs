@@ -1,6 +1,6 @@
 //! Zenoh key expressions, namespaced by run id (a learner process) and worker id.
 //!
-//! - `aerl/workers/<worker>/<version>/<task set>/<slots>`: a worker's liveliness token; the
+//! - `aerl/workers/<worker>/<version>/<env set>/<slots>`: a worker's liveliness token; the
 //!   learner learns the worker set from these.
 //! - `aerl/<run>/task/<worker>`: tasks the learner hands to one worker (only learners put here).
 //! - `aerl/<run>/result/<worker>`: that worker's results (only workers put here).
@@ -24,7 +24,7 @@ pub fn valid_id(id: &str) -> bool {
 pub struct WorkerAd {
     pub worker: String,
     pub version: u32,
-    pub task_set: u64,
+    pub env_set: u64,
     /// Rollouts it runs at once.
     pub slots: usize,
 }
@@ -32,17 +32,17 @@ pub struct WorkerAd {
 impl WorkerAd {
     /// The liveliness token key.
     pub fn key(&self) -> String {
-        format!("{ROOT}/workers/{}/v{}/{:016x}/{}", self.worker, self.version, self.task_set, self.slots)
+        format!("{ROOT}/workers/{}/v{}/{:016x}/{}", self.worker, self.version, self.env_set, self.slots)
     }
 
     /// Reads a liveliness key back; `None` if it is not a worker token.
     pub fn parse(key: &str) -> Option<WorkerAd> {
         let parts: Vec<&str> = key.split('/').collect();
-        let [ROOT, "workers", worker, version, task_set, slots] = parts.as_slice() else { return None };
+        let [ROOT, "workers", worker, version, env_set, slots] = parts.as_slice() else { return None };
         let ad = WorkerAd {
             worker: worker.to_string(),
             version: version.strip_prefix('v')?.parse().ok()?,
-            task_set: u64::from_str_radix(task_set, 16).ok()?,
+            env_set: u64::from_str_radix(env_set, 16).ok()?,
             slots: slots.parse().ok()?,
         };
         (valid_id(worker) && (1..=1024).contains(&ad.slots)).then_some(ad)
@@ -96,7 +96,7 @@ mod tests {
 
     #[test]
     fn worker_tokens_round_trip() {
-        let ad = WorkerAd { worker: "w-3f".into(), version: 1, task_set: 0xdead_beef, slots: 4 };
+        let ad = WorkerAd { worker: "w-3f".into(), version: 1, env_set: 0xdead_beef, slots: 4 };
         assert_eq!(WorkerAd::parse(&ad.key()), Some(ad));
         for bad in [
             "aerl/workers/w/v1/00000000deadbeef",

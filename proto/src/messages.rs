@@ -118,8 +118,8 @@ pub struct TaskSpec {
     /// Gymnasium id of the environment, e.g. `HalfCheetah-v5`.
     pub env: String,
     /// Identity of the worker's task implementations the learner expects (see the worker's
-    /// `task_set_id`): a worker with other physics would break reproducibility.
-    pub task_set: u64,
+    /// `env_set_id`): a worker with other physics would break reproducibility.
+    pub env_set: u64,
     pub layout: PolicyLayout,
     /// The base parameters: a blob, or how to make them from blobs.
     pub base: Recipe<BlobId>,
@@ -159,7 +159,7 @@ pub enum Outcome {
         /// Wall-clock seconds the worker spent on the task (utilisation accounting only).
         seconds: f32,
     },
-    /// The worker cannot run this task (unknown environment, another task set, a blob that does
+    /// The worker cannot run this task (unknown environment, another environment set, a blob that does
     /// not fit); another worker may.
     Refused { reason: String },
 }
@@ -295,7 +295,7 @@ mod tests {
         TaskSpec {
             id: 9,
             env: "Hopper-v5".into(),
-            task_set: 1,
+            env_set: 1,
             layout: PolicyLayout { obs_dim: 3, act_dim: 2, hidden: [4, 4] },
             base: Recipe::crossover(Recipe::blob(BlobId::of(&[1.0, 2.0])).mutated(3, 0.02), Recipe::blob(BlobId::of(&[3.0])), 4),
             noise_seed: 5,

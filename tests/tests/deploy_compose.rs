@@ -82,7 +82,7 @@ fn reference() -> &'static Vec<Map<String, Value>> {
         let dir = scratch("compose-reference");
         std::fs::write(dir.join("small.toml"), CONFIG).unwrap();
         let cfg = aerl_master::config::Config::from_file(&dir.join("small.toml")).unwrap();
-        let ev = aerl_master::runtime::evaluator::InProcess::new(cfg.task().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
+        let ev = aerl_master::runtime::evaluator::InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
         let run = dir.join("run");
         let mut t = aerl_master::algo::trainer::Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&run)).unwrap();
         assert!(t.run(|_| {}).unwrap());

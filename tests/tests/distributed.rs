@@ -116,7 +116,7 @@ fn one_and_three_workers_give_the_same_run_as_in_process() {
         assert!(metrics(&three).iter().all(|r| r["workers"] == 3));
         // The same as the in-process evaluator, through the library.
         let c = aerl_master::config::Config::from_file(&cfg).unwrap();
-        let ev = aerl_master::runtime::evaluator::InProcess::new(c.task().unwrap(), c.layout().unwrap(), &assets(), 2).unwrap();
+        let ev = aerl_master::runtime::evaluator::InProcess::new(c.env_id().unwrap(), c.layout().unwrap(), &assets(), 2).unwrap();
         let local = dir.join(format!("{preset}-inprocess"));
         let mut t = aerl_master::algo::trainer::Trainer::new(c, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&local)).unwrap();
         assert!(t.run(|_| {}).unwrap());
@@ -216,7 +216,7 @@ fn bad_messages_from_another_client_change_nothing() {
             outcome: Outcome::Done { fitness, steps: 10, terminated: false, transitions, seconds: 0.5 },
         };
         // Garbage, and to the worker: garbage, a task of another protocol version, a task of
-        // another task set (it refuses them; the refusal is a result for a task this run never
+        // another environment set (it refuses them; the refusal is a result for a task this run never
         // issued).
         put(&result_key, (0..200u32).map(|i| (i * 37 + rounds) as u8).collect());
         let task_key = format!("aerl/{run_id}/task/{worker_id}");
@@ -225,7 +225,7 @@ fn bad_messages_from_another_client_change_nothing() {
             let mut foreign = tasks[0].2.clone();
             foreign.id = u64::MAX / 3;
             put(&task_key, aerl_proto::codec::encode(&(aerl_proto::PROTOCOL_VERSION + 1, &run_id, &foreign)).unwrap());
-            foreign.task_set ^= 1;
+            foreign.env_set ^= 1;
             put(&task_key, messages::encode(&run_id, &foreign).unwrap());
         }
         // Another protocol version; another run; an unknown task; a finished task; oversized.
@@ -272,7 +272,7 @@ fn bad_messages_from_another_client_change_nothing() {
     let worker_said = std::fs::read_to_string(dir.join("worker.log")).unwrap();
     assert!(worker_said.contains("dropping a bad task message"), "the worker did not log the bad task:\n{worker_said}");
     assert!(worker_said.contains("refusing a task: protocol version"), "the worker did not refuse another version:\n{worker_said}");
-    assert!(worker_said.contains("refusing task: task set"), "the worker did not refuse another task set:\n{worker_said}");
+    assert!(worker_said.contains("refusing task: environment set"), "the worker did not refuse another environment set:\n{worker_said}");
 }
 
 #[test]

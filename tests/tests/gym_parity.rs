@@ -5,8 +5,8 @@
 
 use aerl_proto::noise::NoiseRng;
 use aerl_tests::{assets, close, num, nums, python};
-use aerl_worker::task::reward_term_names;
-use aerl_worker::{Env, Task};
+use aerl_worker::envs::reward_term_names;
+use aerl_worker::{Env, EnvId};
 use serde_json::{Value, json};
 
 const REL: f64 = 1e-9;
@@ -37,8 +37,8 @@ fn actions(env: &Env, seed: u64, n: usize) -> Vec<Vec<f32>> {
 }
 
 /// Random initial states from the Rust reset.
-fn episodes(task: Task) -> Vec<Episode> {
-    let mut env = Env::new(task, &assets()).unwrap();
+fn episodes(id: EnvId) -> Vec<Episode> {
+    let mut env = Env::new(id, &assets()).unwrap();
     let mut eps = Vec::new();
     for seed in [0u64, 1, 2] {
         env.reset(Some(1000 + seed));
@@ -55,7 +55,7 @@ fn episodes(task: Task) -> Vec<Episode> {
 #[test]
 fn every_task_matches_gymnasium_step_for_step() {
     let mut failures = Vec::new();
-    for task in Task::ALL {
+    for task in EnvId::ALL {
         let eps = episodes(task);
         let req = json!({"cmd": "episodes", "episodes": eps.iter().map(|e| json!({
             "env": task.id(), "qpos": e.qpos, "qvel": e.qvel,
@@ -91,7 +91,7 @@ fn every_task_matches_gymnasium_step_for_step() {
             }
         }
         assert!(steps >= 3000, "{task}: only {steps} steps compared");
-        if matches!(task, Task::Hopper | Task::Walker2d | Task::Ant | Task::InvertedPendulum) {
+        if matches!(task, EnvId::Hopper | EnvId::Walker2d | EnvId::Ant | EnvId::InvertedPendulum) {
             assert!(terminations > 0, "{task}: no step terminated, so termination was not compared");
         }
         eprintln!("{task}: {steps} steps identical to Gymnasium, {terminations} terminated");
@@ -106,13 +106,13 @@ fn healthy_bounds_match_gymnasium_to_the_ulp() {
     let up = |x: f64| f64::from_bits(if x >= 0.0 { x.to_bits() + 1 } else { x.to_bits() - 1 });
     let down = |x: f64| -up(-x);
     // (index into concat(qpos, qvel), bound)
-    let bounds: &[(Task, &[(usize, f64)])] = &[
-        (Task::Hopper, &[(1, 0.7), (2, 0.2), (2, -0.2), (3, 100.0), (3, -100.0), (7, 100.0)]),
-        (Task::Walker2d, &[(1, 0.8), (1, 2.0), (2, 1.0), (2, -1.0)]),
-        (Task::Ant, &[(2, 0.2), (2, 1.0)]),
-        (Task::InvertedPendulum, &[(1, 0.2), (1, -0.2)]),
-        (Task::HalfCheetah, &[(1, 100.0)]),
-        (Task::Swimmer, &[(2, 100.0)]),
+    let bounds: &[(EnvId, &[(usize, f64)])] = &[
+        (EnvId::Hopper, &[(1, 0.7), (2, 0.2), (2, -0.2), (3, 100.0), (3, -100.0), (7, 100.0)]),
+        (EnvId::Walker2d, &[(1, 0.8), (1, 2.0), (2, 1.0), (2, -1.0)]),
+        (EnvId::Ant, &[(2, 0.2), (2, 1.0)]),
+        (EnvId::InvertedPendulum, &[(1, 0.2), (1, -0.2)]),
+        (EnvId::HalfCheetah, &[(1, 100.0)]),
+        (EnvId::Swimmer, &[(2, 100.0)]),
     ];
     for &(task, edges) in bounds {
         let mut env = Env::new(task, &assets()).unwrap();
@@ -134,7 +134,7 @@ fn healthy_bounds_match_gymnasium_to_the_ulp() {
             assert_eq!(env.is_healthy(), want, "{task}: state {k} (edge {:?}) healthy = {}, Gymnasium says {want}", edges[k / 3], env.is_healthy());
             flips += !want as usize;
         }
-        if !matches!(task, Task::HalfCheetah | Task::Swimmer) {
+        if !matches!(task, EnvId::HalfCheetah | EnvId::Swimmer) {
             assert!(flips > 0, "{task}: no edge state was unhealthy, so the bounds were not tested");
         }
     }
@@ -172,7 +172,7 @@ fn reset_noise_has_gymnasiums_distribution() {
     const N: usize = 4000;
     // KS critical value at alpha = 1e-6 for two samples of N: c * sqrt(2 / N), c = sqrt(-ln(alpha/2)/2).
     let crit = (-(0.5e-6f64).ln() / 2.0).sqrt() * (2.0 / N as f64).sqrt();
-    for task in Task::ALL {
+    for task in EnvId::ALL {
         let theirs = python(&json!({"cmd": "resets", "env": task.id(), "n": N, "seed": 0}));
         let mut env = Env::new(task, &assets()).unwrap();
         let (mut q, mut v) = (Vec::new(), Vec::new());

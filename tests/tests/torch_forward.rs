@@ -6,14 +6,14 @@
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use aerl_tests::{assets, close, nums, python};
-use aerl_worker::{Env, Policy, Task};
+use aerl_worker::{Env, Policy, EnvId};
 use serde_json::json;
 
 #[test]
 fn rust_forward_equals_pytorch_for_every_task() {
-    for task in Task::ALL {
-        let layout = PolicyLayout::paper(task.obs_dim(), task.act_dim());
-        let mut rng = NoiseRng::new(task.obs_dim() as u64 * 31 + task.act_dim() as u64);
+    for id in EnvId::ALL {
+        let layout = PolicyLayout::paper(id.obs_dim(), id.act_dim());
+        let mut rng = NoiseRng::new(id.obs_dim() as u64 * 31 + id.act_dim() as u64);
         // PyTorch's default init scale, U(-1/sqrt(in), 1/sqrt(in)), with the log-std head
         // widened so that some log-stds hit the [-20, 2] clamps.
         let mut params = vec![0f32; layout.actor_len()];
@@ -26,7 +26,7 @@ fn rust_forward_equals_pytorch_for_every_task() {
             }
         }
         // Real observations along a random-action episode, some scaled up to saturate tanh.
-        let mut env = Env::new(task, &assets()).unwrap();
+        let mut env = Env::new(id, &assets()).unwrap();
         env.reset(Some(3));
         let mut obs: Vec<Vec<f64>> = Vec::new();
         for t in 0..48 {
@@ -35,7 +35,7 @@ fn rust_forward_equals_pytorch_for_every_task() {
             let scale = if t % 8 == 7 { 25.0 } else { 1.0 };
             obs.push(env.obs().iter().map(|v| v * scale).collect());
         }
-        let eps: Vec<Vec<f32>> = obs.iter().map(|_| (0..task.act_dim()).map(|_| rng.standard_normal() as f32).collect()).collect();
+        let eps: Vec<Vec<f32>> = obs.iter().map(|_| (0..id.act_dim()).map(|_| rng.standard_normal() as f32).collect()).collect();
         // torch receives the f32 observations the Rust forward computes with.
         let obs32: Vec<Vec<f64>> = obs.iter().map(|o| o.iter().map(|&v| v as f32 as f64).collect()).collect();
         let theirs = python(&json!({
@@ -43,7 +43,7 @@ fn rust_forward_equals_pytorch_for_every_task() {
             "params": params, "obs": obs32, "eps": eps,
         }));
         let mut policy = Policy::new(layout, &params).unwrap();
-        let (mut det, mut sto) = (vec![0f32; task.act_dim()], vec![0f32; task.act_dim()]);
+        let (mut det, mut sto) = (vec![0f32; id.act_dim()], vec![0f32; id.act_dim()]);
         let mut saturated = 0;
         for (k, o) in obs.iter().enumerate() {
             let mean = policy.mean(o).to_vec();
@@ -54,7 +54,7 @@ fn rust_forward_equals_pytorch_for_every_task() {
                 for i in 0..ours.len() {
                     assert!(
                         close(ours[i] as f64, want[i], rel, 1e-5),
-                        "{task} obs {k} {name}[{i}]: Rust {} vs PyTorch {}",
+                        "{id} obs {k} {name}[{i}]: Rust {} vs PyTorch {}",
                         ours[i],
                         want[i]
                     );
@@ -62,6 +62,6 @@ fn rust_forward_equals_pytorch_for_every_task() {
             }
             saturated += det.iter().filter(|a| a.abs() > 0.999).count();
         }
-        assert!(saturated > 0, "{task}: no action saturated; the test would not see a tanh error at the ends");
+        assert!(saturated > 0, "{id}: no action saturated; the test would not see a tanh error at the ends");
     }
 }

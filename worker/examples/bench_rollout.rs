@@ -18,7 +18,7 @@ use std::time::Instant;
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
-use aerl_worker::{Env, Mode, Roller, RolloutRequest, Task};
+use aerl_worker::{Env, Mode, Roller, RolloutRequest, EnvId};
 
 /// Rounds of (rollout, bare) measurements; the best of each is reported.
 const ROUNDS: usize = 5;
@@ -34,8 +34,8 @@ fn main() {
         "task", "rollout/s", "bare/s", "ratio", "gym+np/s", "vs gym", "rebuild ms", "avx512", "fwd us", "read us", "step us", "limit"
     );
     println!("(rollout/s on {:?}, what workers use here; avx512: the ratio on AVX-512)", aerl_worker::Simd::detect());
-    for task in Task::ALL {
-        let mut roller = Roller::new(Env::new(task, &assets).unwrap(), PolicyLayout::paper(task.obs_dim(), task.act_dim()));
+    for id in EnvId::ALL {
+        let mut roller = Roller::new(Env::new(id, &assets).unwrap(), PolicyLayout::paper(id.obs_dim(), id.act_dim()));
         let layout = roller.layout();
         let mut blob = vec![0f32; layout.individual_len()];
         let mut rng = NoiseRng::new(1);
@@ -76,7 +76,7 @@ fn main() {
                 env.reset(Some(*seed));
                 for c in ctrl {
                     env.set_ctrl_unchecked(c);
-                    env.simulate(task.frame_skip());
+                    env.simulate(id.frame_skip());
                 }
                 n += ctrl.len();
             }
@@ -115,7 +115,7 @@ fn main() {
         let forward_us = t0.elapsed().as_secs_f64() * 1e6 / 20_000.0;
         let read_us = read_us(&blob);
         let out = Command::new(&python)
-            .args([peer, task.id(), &steps.to_string()])
+            .args([peer, id.id(), &steps.to_string()])
             .env_remove("OPENBLAS_CORETYPE")
             .env_remove("OPENBLAS_L2_SIZE")
             .env("OMP_NUM_THREADS", "1")
@@ -127,7 +127,7 @@ fn main() {
         let gym: f64 = text.split(':').nth(1).and_then(|v| v.trim().trim_end_matches('}').trim().parse().ok()).expect("peer output");
         println!(
             "{:<20} {:>12.0} {:>12.0} {:>7.3}x {:>12.0} {:>8.1}x {:>12.2} {:>10} {:>8.2} {:>8.2} {:>8.2} {:>7.3}x",
-            task.id(),
+            id.id(),
             best_rollout,
             best_bare,
             best_rollout / best_bare,

@@ -1,4 +1,4 @@
-//! One environment: a MuJoCo model and data for a [`Task`], stepped as Gymnasium's `MujocoEnv`
+//! One environment: a MuJoCo model and data for a [`EnvId`], stepped as Gymnasium's `MujocoEnv`
 //! steps it (`ctrl = action`, `frame_skip` x `mj_step`, `mj_rnePostConstraint`), with seeded
 //! resets and the 1,000-step `TimeLimit`.
 
@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use aerl_proto::noise::NoiseRng;
 use mujoco_rs::prelude::*;
 
-use crate::task::{MAX_EPISODE_STEPS, RewardTerms, State, Task, VelNoise};
+use crate::envs::{MAX_EPISODE_STEPS, RewardTerms, State, EnvId, VelNoise};
 
 /// The environment variable naming the directory of the MJCF assets (Gymnasium's
 /// `gymnasium/envs/mujoco/assets`); `scripts/setup.sh` sets it.
@@ -18,18 +18,18 @@ pub const ASSETS_ENV: &str = "AERL_ASSETS";
 pub enum EnvError {
     #[error("no asset directory given: set {ASSETS_ENV} to Gymnasium's envs/mujoco/assets directory (scripts/setup.sh does)")]
     NoAssetDir,
-    #[error("MJCF asset {path} of {task} not found (the asset directory must be Gymnasium 1.4.0's envs/mujoco/assets; set {ASSETS_ENV})")]
-    MissingAsset { task: Task, path: PathBuf },
-    #[error("MuJoCo could not load {path} for {task}: {reason}")]
-    BrokenAsset { task: Task, path: PathBuf, reason: String },
-    #[error("{path} loaded, but it is not Gymnasium's {task} model: {what}")]
-    UnexpectedModel { task: Task, path: PathBuf, what: String },
-    #[error("{task} takes {expected} action values, got {got}")]
-    ActionLength { task: Task, expected: usize, got: usize },
-    #[error("action[{index}] = {value} is not finite; {task} takes finite actions")]
-    NonFiniteAction { task: Task, index: usize, value: f32 },
-    #[error("{task} state needs qpos of length {nq} and qvel of length {nv}, got {got_q} and {got_v}")]
-    StateLength { task: Task, nq: usize, nv: usize, got_q: usize, got_v: usize },
+    #[error("MJCF asset {path} of {id} not found (the asset directory must be Gymnasium 1.4.0's envs/mujoco/assets; set {ASSETS_ENV})")]
+    MissingAsset { id: EnvId, path: PathBuf },
+    #[error("MuJoCo could not load {path} for {id}: {reason}")]
+    BrokenAsset { id: EnvId, path: PathBuf, reason: String },
+    #[error("{path} loaded, but it is not Gymnasium's {id} model: {what}")]
+    UnexpectedModel { id: EnvId, path: PathBuf, what: String },
+    #[error("{id} takes {expected} action values, got {got}")]
+    ActionLength { id: EnvId, expected: usize, got: usize },
+    #[error("action[{index}] = {value} is not finite; {id} takes finite actions")]
+    NonFiniteAction { id: EnvId, index: usize, value: f32 },
+    #[error("{id} state needs qpos of length {nq} and qvel of length {nv}, got {got_q} and {got_v}")]
+    StateLength { id: EnvId, nq: usize, nv: usize, got_q: usize, got_v: usize },
 }
 
 /// What one [`Env::step`] returns besides the observation ([`Env::obs`]).
@@ -47,9 +47,9 @@ pub struct StepOutcome {
     pub x_velocity: f64,
 }
 
-/// A MuJoCo environment of one task.
+/// A MuJoCo environment of one of the six tasks.
 pub struct Env {
-    task: Task,
+    id: EnvId,
     data: MjData<Box<MjModel>>,
     init_qpos: Vec<f64>,
     init_qvel: Vec<f64>,
@@ -63,40 +63,40 @@ pub struct Env {
 }
 
 impl Env {
-    /// Loads `task`'s model from the asset directory `assets`.
-    pub fn new(task: Task, assets: &Path) -> Result<Self, EnvError> {
+    /// Loads `id`'s model from the asset directory `assets`.
+    pub fn new(id: EnvId, assets: &Path) -> Result<Self, EnvError> {
         crate::mujoco_log::install();
-        let path = assets.join(task.xml_file());
+        let path = assets.join(id.xml_file());
         if !path.is_file() {
-            return Err(EnvError::MissingAsset { task, path });
+            return Err(EnvError::MissingAsset { id, path });
         }
         let model = MjModel::from_xml(&path)
-            .map_err(|e| EnvError::BrokenAsset { task, path: path.clone(), reason: e.to_string() })?;
+            .map_err(|e| EnvError::BrokenAsset { id, path: path.clone(), reason: e.to_string() })?;
         let (nq, nv, nu) = (model.ffi().nq as usize, model.ffi().nv as usize, model.ffi().nu as usize);
-        let expected_obs = match task {
-            Task::HalfCheetah | Task::Hopper | Task::Walker2d => nq - 1 + nv,
-            Task::Swimmer => nq - 2 + nv,
-            Task::InvertedPendulum => nq + nv,
-            Task::Ant => nq - 2 + nv + 6 * (model.ffi().nbody as usize - 1),
+        let expected_obs = match id {
+            EnvId::HalfCheetah | EnvId::Hopper | EnvId::Walker2d => nq - 1 + nv,
+            EnvId::Swimmer => nq - 2 + nv,
+            EnvId::InvertedPendulum => nq + nv,
+            EnvId::Ant => nq - 2 + nv + 6 * (model.ffi().nbody as usize - 1),
         };
-        if nu != task.act_dim() || expected_obs != task.obs_dim() {
+        if nu != id.act_dim() || expected_obs != id.obs_dim() {
             let what = format!(
-                "it has {nu} actuators and {expected_obs} observation values, {task} has {} and {}",
-                task.act_dim(),
-                task.obs_dim()
+                "it has {nu} actuators and {expected_obs} observation values, {id} has {} and {}",
+                id.act_dim(),
+                id.obs_dim()
             );
-            return Err(EnvError::UnexpectedModel { task, path, what });
+            return Err(EnvError::UnexpectedModel { id, path, what });
         }
         let ctrlrange = model.actuator_ctrlrange();
         // Gymnasium's action space: actuator_ctrlrange as float32.
         let action_low = ctrlrange.iter().map(|r| r[0] as f32).collect();
         let action_high = ctrlrange.iter().map(|r| r[1] as f32).collect();
-        let dt = model.ffi().opt.timestep * task.frame_skip() as f64;
+        let dt = model.ffi().opt.timestep * id.frame_skip() as f64;
         let data = MjData::new(Box::new(model));
         let init_qpos = data.qpos().to_vec();
         let init_qvel = data.qvel().to_vec();
         let mut env = Env {
-            task,
+            id,
             data,
             init_qpos,
             init_qvel,
@@ -105,21 +105,21 @@ impl Env {
             action_high,
             elapsed: 0,
             rng: NoiseRng::new(0),
-            obs: vec![0.0; task.obs_dim()],
+            obs: vec![0.0; id.obs_dim()],
         };
         env.observe();
         Ok(env)
     }
 
-    /// Loads `task` from the directory named by `AERL_ASSETS`.
-    pub fn from_env_var(task: Task) -> Result<Self, EnvError> {
+    /// Loads `id` from the directory named by `AERL_ASSETS`.
+    pub fn from_env_var(id: EnvId) -> Result<Self, EnvError> {
         let dir = std::env::var_os(ASSETS_ENV).ok_or(EnvError::NoAssetDir)?;
-        Env::new(task, Path::new(&dir))
+        Env::new(id, Path::new(&dir))
     }
 
-    /// The task.
-    pub fn task(&self) -> Task {
-        self.task
+    /// The id.
+    pub fn id(&self) -> EnvId {
+        self.id
     }
 
     /// Lower action bounds (`actuator_ctrlrange[:, 0]` as f32).
@@ -160,16 +160,16 @@ impl Env {
     /// Gymnasium's `is_healthy` of the current state (InvertedPendulum: the negation of its
     /// termination test); always true for HalfCheetah and Swimmer.
     pub fn is_healthy(&self) -> bool {
-        self.task.is_healthy(&self.state(), &self.obs)
+        self.id.is_healthy(&self.state(), &self.obs)
     }
 
-    /// Gymnasium's `reset(seed=...)`: `mj_resetData`, then `init_qpos`/`init_qvel` plus the task's
+    /// Gymnasium's `reset(seed=...)`: `mj_resetData`, then `init_qpos`/`init_qvel` plus the id's
     /// reset noise. `Some(seed)` reseeds the noise stream; `None` continues it.
     pub fn reset(&mut self, seed: Option<u64>) -> &[f64] {
         if let Some(seed) = seed {
             self.rng = NoiseRng::new(seed);
         }
-        let (scale, vel_noise) = self.task.reset_noise();
+        let (scale, vel_noise) = self.id.reset_noise();
         let qpos: Vec<f64> = self.init_qpos.iter().map(|&q| q + self.rng.uniform_in(-scale, scale)).collect();
         let qvel: Vec<f64> = match vel_noise {
             VelNoise::Uniform => self.init_qvel.iter().map(|&v| v + self.rng.uniform_in(-scale, scale)).collect(),
@@ -184,8 +184,8 @@ impl Env {
     pub fn reset_to(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<&[f64], EnvError> {
         let (nq, nv) = (self.init_qpos.len(), self.init_qvel.len());
         if qpos.len() != nq || qvel.len() != nv {
-            let (task, got_q, got_v) = (self.task, qpos.len(), qvel.len());
-            return Err(EnvError::StateLength { task, nq, nv, got_q, got_v });
+            let (id, got_q, got_v) = (self.id, qpos.len(), qvel.len());
+            return Err(EnvError::StateLength { id, nq, nv, got_q, got_v });
         }
         self.load_state(qpos, qvel);
         Ok(&self.obs)
@@ -205,27 +205,27 @@ impl Env {
     /// is simulated. Actions outside the bounds are passed on as Gymnasium does (MuJoCo clamps
     /// `ctrl` to `ctrlrange`, the control cost uses the action as given).
     pub fn step(&mut self, action: &[f32]) -> Result<StepOutcome, EnvError> {
-        let task = self.task;
-        if action.len() != task.act_dim() {
-            return Err(EnvError::ActionLength { task, expected: task.act_dim(), got: action.len() });
+        let id = self.id;
+        if action.len() != id.act_dim() {
+            return Err(EnvError::ActionLength { id, expected: id.act_dim(), got: action.len() });
         }
         if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            return Err(EnvError::NonFiniteAction { task, index, value });
+            return Err(EnvError::NonFiniteAction { id, index, value });
         }
-        let x_before = task.forward_position(&self.state());
+        let x_before = id.forward_position(&self.state());
         for (c, &a) in self.data.ctrl_mut().iter_mut().zip(action) {
             *c = a as f64;
         }
-        self.simulate(task.frame_skip());
+        self.simulate(id.frame_skip());
         // Gymnasium calls mj_rnePostConstraint after every step; of its outputs only Ant's
         // observation and contact cost read one (cfrc_ext), so the others skip it.
-        if task == Task::Ant {
+        if id == EnvId::Ant {
             self.data.rne_post_constraint();
         }
-        let x_after = task.forward_position(&self.state());
+        let x_after = id.forward_position(&self.state());
         let x_velocity = (x_after - x_before) / self.dt;
         self.observe();
-        let (reward, terms, terminated) = task.reward(&self.state(), &self.obs, action, x_velocity);
+        let (reward, terms, terminated) = id.reward(&self.state(), &self.obs, action, x_velocity);
         self.elapsed += 1;
         let truncated = self.elapsed >= MAX_EPISODE_STEPS;
         Ok(StepOutcome { reward, terminated, truncated, terms, x_velocity })
@@ -250,7 +250,7 @@ impl Env {
 
     fn observe(&mut self) {
         let mut obs = std::mem::take(&mut self.obs);
-        self.task.observe(&self.state(), &mut obs);
+        self.id.observe(&self.state(), &mut obs);
         self.obs = obs;
     }
 }

@@ -11,9 +11,9 @@ pub mod rollout;
 pub mod serve;
 pub mod session;
 pub mod signals;
-pub mod task;
+pub mod envs;
 
 pub use env::{Env, EnvError, StepOutcome};
 pub use policy::{Policy, Simd};
 pub use rollout::{Mode, Rollout, RolloutError, RolloutRequest, Roller, Transitions};
-pub use task::{RewardTerms, Task};
+pub use envs::{EnvId, RewardTerms};

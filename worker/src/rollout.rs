@@ -77,11 +77,8 @@ pub struct Roller {
 impl Roller {
     /// A roller over `env` running policies of `layout` (see [`PolicyLayout::paper`]).
     pub fn new(env: Env, layout: PolicyLayout) -> Self {
-        let task = env.task();
-        assert!(
-            layout.obs_dim == task.obs_dim() && layout.act_dim == task.act_dim(),
-            "policy layout {layout:?} does not fit {task}"
-        );
+        let id = env.id();
+        assert!(layout.obs_dim == id.obs_dim() && layout.act_dim == id.act_dim(), "policy layout {layout:?} does not fit {id}");
         Roller { env, layout, policy: None, params: Vec::new(), simd: crate::Simd::detect() }
     }
 

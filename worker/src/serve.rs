@@ -24,7 +24,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
 use crate::rollout::{Roller, RolloutRequest};
-use crate::task::{Task, task_set_id};
+use crate::envs::{EnvId, env_set_id};
 use crate::{Env, signals};
 
 /// How a worker runs.
@@ -67,7 +67,7 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot subscribe to tasks: {e}"))?;
-    let ad = WorkerAd { worker: id.clone(), version: PROTOCOL_VERSION, task_set: task_set_id(), slots: opts.slots };
+    let ad = WorkerAd { worker: id.clone(), version: PROTOCOL_VERSION, env_set: env_set_id(), slots: opts.slots };
     let token = session.liveliness().declare_token(ad.key()).wait().map_err(|e| anyhow::anyhow!("cannot declare liveliness: {e}"))?;
     info!(worker = %id, slots = opts.slots, "worker ready; waiting for tasks");
 
@@ -210,7 +210,7 @@ struct Slots {
 impl Slots {
     /// One slot: takes tasks until a stop is asked for; the running episode is finished first.
     fn run_slot(&self) {
-        let mut rollers: HashMap<(Task, PolicyLayout), Roller> = HashMap::new();
+        let mut rollers: HashMap<(EnvId, PolicyLayout), Roller> = HashMap::new();
         while !signals::stop_requested() {
             let next = self.inbox.lock().unwrap().recv_timeout(Duration::from_millis(100));
             match next {
@@ -221,7 +221,7 @@ impl Slots {
         }
     }
 
-    fn handle(&self, key: &str, bytes: &[u8], rollers: &mut HashMap<(Task, PolicyLayout), Roller>) {
+    fn handle(&self, key: &str, bytes: &[u8], rollers: &mut HashMap<(EnvId, PolicyLayout), Roller>) {
         let Some(run) = keys::run_of(key) else {
             warn!(key, "dropping a message on a key that names no run");
             return;
@@ -265,30 +265,30 @@ impl Slots {
         &self,
         run: &str,
         spec: &TaskSpec,
-        rollers: &mut HashMap<(Task, PolicyLayout), Roller>,
+        rollers: &mut HashMap<(EnvId, PolicyLayout), Roller>,
         started: std::time::Instant,
     ) -> Result<Outcome, String> {
         spec.check().map_err(|e| e.to_string())?;
-        let task = Task::from_str(&spec.env).map_err(|e| e.to_string())?;
-        if spec.task_set != task_set_id() {
+        let id = EnvId::from_str(&spec.env).map_err(|e| e.to_string())?;
+        if spec.env_set != env_set_id() {
             return Err(format!(
-                "task set {:016x} expected, this worker implements {:016x}; run learner and workers of the same release",
-                spec.task_set,
-                task_set_id()
+                "environment set {:016x} expected, this worker implements {:016x}; run learner and workers of the same release",
+                spec.env_set,
+                env_set_id()
             ));
         }
         let l = spec.layout;
-        if (l.obs_dim, l.act_dim) != (task.obs_dim(), task.act_dim()) {
-            return Err(format!("layout {l:?} does not fit {task} ({} obs, {} act)", task.obs_dim(), task.act_dim()));
+        if (l.obs_dim, l.act_dim) != (id.obs_dim(), id.act_dim()) {
+            return Err(format!("layout {l:?} does not fit {id} ({} obs, {} act)", id.obs_dim(), id.act_dim()));
         }
         let blob = self.base(run, &spec.base, &l)?;
         if !spec.base_fits(blob.len()) {
             return Err(format!("a base of {} values does not fit layout {l:?} in mode {:?}", blob.len(), spec.mode));
         }
-        let roller = match rollers.entry((task, l)) {
+        let roller = match rollers.entry((id, l)) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
             std::collections::hash_map::Entry::Vacant(v) => {
-                let env = Env::new(task, &self.assets).map_err(|e| format!("cannot load {task}: {e}"))?;
+                let env = Env::new(id, &self.assets).map_err(|e| format!("cannot load {id}: {e}"))?;
                 v.insert(Roller::new(env, l))
             }
         };

@@ -4,7 +4,7 @@
 use std::io::Write;
 use std::sync::{Arc, Mutex};
 
-use aerl_worker::{Env, Task};
+use aerl_worker::{Env, EnvId};
 
 #[derive(Clone, Default)]
 struct Capture(Arc<Mutex<Vec<u8>>>);
@@ -29,7 +29,7 @@ fn mujoco_warnings_go_to_tracing_not_to_a_log_file() {
     std::fs::create_dir_all(&dir).unwrap();
     std::env::set_current_dir(&dir).unwrap();
 
-    let mut env = Env::new(Task::HalfCheetah, &assets).unwrap();
+    let mut env = Env::new(EnvId::HalfCheetah, &assets).unwrap();
     env.reset(Some(0));
     // A NaN control makes MuJoCo warn (mjWARN_BADCTRL); Env::step would refuse it, so go under it.
     env.set_ctrl_unchecked(&[f64::NAN; 6]);

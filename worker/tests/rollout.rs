@@ -3,11 +3,11 @@
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::{fill_standard_normal, perturb};
-use aerl_worker::{Env, Mode, Policy, Roller, RolloutError, RolloutRequest, Task};
+use aerl_worker::{Env, Mode, Policy, Roller, RolloutError, RolloutRequest, EnvId};
 
-fn roller(task: Task) -> Roller {
+fn roller(env: EnvId) -> Roller {
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run through scripts/test.sh"));
-    Roller::new(Env::new(task, &assets).unwrap(), PolicyLayout::paper(task.obs_dim(), task.act_dim()))
+    Roller::new(Env::new(env, &assets).unwrap(), PolicyLayout::paper(env.obs_dim(), env.act_dim()))
 }
 
 fn blob(layout: PolicyLayout, actor: bool, seed: u64) -> Vec<f32> {
@@ -23,7 +23,7 @@ fn req(blob: &[f32], mode: Mode) -> RolloutRequest<&[f32]> {
 
 #[test]
 fn same_request_same_bits_and_mirrors_differ() {
-    let mut r = roller(Task::HalfCheetah);
+    let mut r = roller(EnvId::HalfCheetah);
     let b = blob(r.layout(), false, 1);
     let a = r.run(&req(&b, Mode::Deterministic)).unwrap();
     let again = r.run(&req(&b, Mode::Deterministic)).unwrap();
@@ -40,8 +40,8 @@ fn same_request_same_bits_and_mirrors_differ() {
 
 #[test]
 fn transitions_chain_and_sum_to_the_fitness() {
-    for task in [Task::Hopper, Task::InvertedPendulum] {
-        let mut r = roller(task);
+    for id in [EnvId::Hopper, EnvId::InvertedPendulum] {
+        let mut r = roller(id);
         let b = blob(r.layout(), true, 2);
         for mode in [Mode::Deterministic, Mode::Stochastic, Mode::Random] {
             let out = r.run(&req(&b, mode)).unwrap();
@@ -50,20 +50,20 @@ fn transitions_chain_and_sum_to_the_fitness() {
             assert_eq!(n, out.steps as usize);
             assert_eq!((tr.obs.len(), tr.next_obs.len(), tr.act.len()), (n * o, n * o, n * tr.act_dim));
             for t in 0..n - 1 {
-                assert_eq!(tr.next_obs[t * o..(t + 1) * o], tr.obs[(t + 1) * o..(t + 2) * o], "{task} {mode:?} t={t}");
+                assert_eq!(tr.next_obs[t * o..(t + 1) * o], tr.obs[(t + 1) * o..(t + 2) * o], "{id} {mode:?} t={t}");
                 assert!(!tr.terminated[t]);
             }
             assert_eq!(tr.terminated[n - 1], out.terminated);
             assert!(tr.act.iter().all(|a| (-1.0..=1.0).contains(a)));
             let sum: f64 = tr.reward.iter().map(|&r| r as f64).sum();
-            assert!((sum - out.fitness).abs() < 1e-4 * n as f64, "{task} {mode:?}: {sum} vs {}", out.fitness);
+            assert!((sum - out.fitness).abs() < 1e-4 * n as f64, "{id} {mode:?}: {sum} vs {}", out.fitness);
         }
     }
 }
 
 #[test]
 fn stochastic_actions_follow_the_actor_and_random_ignores_it() {
-    let mut r = roller(Task::Swimmer);
+    let mut r = roller(EnvId::Swimmer);
     let layout = r.layout();
     let b = blob(layout, true, 3);
     let s1 = r.run(&req(&b, Mode::Stochastic)).unwrap();
@@ -89,7 +89,7 @@ fn stochastic_actions_follow_the_actor_and_random_ignores_it() {
 
 #[test]
 fn refuses_what_it_cannot_run() {
-    let mut r = roller(Task::Hopper);
+    let mut r = roller(EnvId::Hopper);
     let ind = blob(r.layout(), false, 4);
     assert!(matches!(r.run(&req(&ind, Mode::Stochastic)), Err(RolloutError::NeedsActor { .. })));
     assert!(matches!(r.run(&req(&ind[1..], Mode::Deterministic)), Err(RolloutError::Policy(_))));

@@ -19,7 +19,7 @@ use std::time::Instant;
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::{NoiseRng, derive_seed};
 use aerl_proto::recipe::MAX_RECIPE_STEPS;
-use aerl_worker::{Mode, Rollout, Task};
+use aerl_worker::{Mode, Rollout, EnvId};
 use anyhow::Context;
 
 use crate::algo::adaptive::Adaptive;
@@ -265,8 +265,8 @@ impl<E: Evaluator> Trainer<E> {
     }
 
     /// The task being trained.
-    pub fn task(&self) -> Task {
-        self.cfg.task().expect("validated")
+    pub fn env_id(&self) -> EnvId {
+        self.cfg.env_id().expect("validated")
     }
 
     /// The SAC learner, if the preset has one.
@@ -669,7 +669,7 @@ impl<E: Evaluator> Trainer<E> {
     /// - `mean_policy.safetensors`: the ES mean, unmutated (presets with a population).
     pub fn write_policies(&self) -> anyhow::Result<()> {
         let Some(dir) = &self.run_dir else { return Ok(()) };
-        let write = |name: &str, individual: &[f32]| crate::outputs::policy_file::write(&dir.join(name), self.layout, individual, self.task());
+        let write = |name: &str, individual: &[f32]| crate::outputs::policy_file::write(&dir.join(name), self.layout, individual, self.env_id());
         write("final_policy.safetensors", &self.last_best)?;
         if let Some((_, best)) = &self.best {
             write("best_policy.safetensors", best)?;

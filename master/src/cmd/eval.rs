@@ -31,10 +31,10 @@ pub struct EvalArgs {
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
     let assets = assets_dir(&args.assets)?;
-    let check_task = |policy: &PolicyFile, path: &Path| -> anyhow::Result<()> {
+    let check_env = |policy: &PolicyFile, path: &Path| -> anyhow::Result<()> {
         if let Some(env) = &args.env {
-            let task: aerl_worker::Task = env.parse()?;
-            anyhow::ensure!(task == policy.task, "{} was trained on {}, not {task}", path.display(), policy.task);
+            let env: aerl_worker::EnvId = env.parse()?;
+            anyhow::ensure!(env == policy.env, "{} was trained on {}, not {env}", path.display(), policy.env);
         }
         Ok(())
     };
@@ -48,19 +48,19 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let policy = policy_file::read(&args.policy)?;
-    check_task(&policy, &args.policy)?;
+    check_env(&policy, &args.policy)?;
     let (r, rollouts) = returns(&policy, args.episodes, args.seed, &assets)?;
     for (k, o) in rollouts.iter().enumerate() {
         println!("episode {k:>3}  return {:>10.2}  steps {:>4}{}", o.fitness, o.steps, if o.terminated { "  terminated" } else { "" });
     }
-    println!("{}: mean {:.2}  sd {:.2}  min {:.2}  max {:.2}  over {} episodes", policy.task, r.mean, r.sd, r.min, r.max, r.returns.len());
+    println!("{}: mean {:.2}  sd {:.2}  min {:.2}  max {:.2}  over {} episodes", policy.env, r.mean, r.sd, r.min, r.max, r.returns.len());
     Ok(())
 }
 
 /// `episodes` deterministic episodes of `policy` (reset seeds `seed`, `seed + 1`, ...) on this
 /// machine's cores: their returns, and the rollouts.
 pub fn returns(policy: &PolicyFile, episodes: u64, seed: u64, assets: &Path) -> anyhow::Result<(Returns, Vec<aerl_worker::Rollout>)> {
-    let mut ev = InProcess::new(policy.task, policy.layout, assets, 0)?;
+    let mut ev = InProcess::new(policy.env, policy.layout, assets, 0)?;
     let blob: Arc<[f32]> = policy.individual.clone().into();
     let tasks: Vec<EvalTask> = (0..episodes).map(|k| EvalTask::unmutated(blob.clone().into(), aerl_worker::Mode::Deterministic, seed + k, false)).collect();
     let out = ev.evaluate(tasks)?;

@@ -177,7 +177,7 @@ pub fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::pa
 
 /// The Zenoh evaluator of one run of `cfg` on `session`.
 pub fn evaluator(session: &zenoh::Session, cfg: &Config, assets: &std::path::Path) -> anyhow::Result<Cluster> {
-    Cluster::on_session(session, cfg.task()?, cfg.layout()?, std::time::Duration::from_secs_f64(cfg.task_timeout_s), Some(assets.to_path_buf()))
+    Cluster::on_session(session, cfg.env_id()?, cfg.layout()?, std::time::Duration::from_secs_f64(cfg.task_timeout_s), Some(assets.to_path_buf()))
 }
 
 /// Marks an error that stopped a run that had started (exit status 1: resuming may be right),

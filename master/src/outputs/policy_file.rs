@@ -1,20 +1,20 @@
 //! Policies on disk: safetensors holding the individual (trunk + mean head) under proto's
-//! tensor names, with metadata (task, dimensions, layout version, action scaling), loadable
+//! tensor names, with metadata (`env`, dimensions, layout version, action scaling), loadable
 //! from PyTorch with `safetensors.torch.load_file` into a module declaring `fc1, fc2, mean`.
 
 use std::collections::HashMap;
 use std::path::Path;
 
 use aerl_proto::layout::PolicyLayout;
-use aerl_worker::Task;
+use aerl_worker::EnvId;
 use anyhow::Context;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView, serialize};
 
 /// Version of the on-disk layout (the tensor names and their order).
 pub const POLICY_FILE_VERSION: &str = "1";
 
-/// Writes `individual` for `task` to `path`.
-pub fn write(path: &Path, layout: PolicyLayout, individual: &[f32], task: Task) -> anyhow::Result<()> {
+/// Writes `individual` for the environment `env` to `path`.
+pub fn write(path: &Path, layout: PolicyLayout, individual: &[f32], env: EnvId) -> anyhow::Result<()> {
     anyhow::ensure!(individual.len() == layout.individual_len(), "policy of {} values, layout takes {}", individual.len(), layout.individual_len());
     let bytes: Vec<u8> = individual.iter().flat_map(|v| v.to_le_bytes()).collect();
     let tensors: Vec<(String, TensorView<'_>)> = layout
@@ -27,7 +27,7 @@ pub fn write(path: &Path, layout: PolicyLayout, individual: &[f32], task: Task) 
         })
         .collect();
     let metadata: HashMap<String, String> = [
-        ("task", task.id().to_string()),
+        ("env", env.id().to_string()),
         ("obs_dim", layout.obs_dim.to_string()),
         ("act_dim", layout.act_dim.to_string()),
         ("hidden", format!("{},{}", layout.hidden[0], layout.hidden[1])),
@@ -41,10 +41,10 @@ pub fn write(path: &Path, layout: PolicyLayout, individual: &[f32], task: Task) 
     super::write_atomic(path, &bytes)
 }
 
-/// A policy read back: its task, layout and individual.
+/// A policy read back: its environment, layout and individual.
 #[derive(Clone, Debug)]
 pub struct PolicyFile {
-    pub task: Task,
+    pub env: EnvId,
     pub layout: PolicyLayout,
     pub individual: Vec<f32>,
 }
@@ -60,12 +60,13 @@ pub fn read(path: &Path) -> anyhow::Result<PolicyFile> {
     if version != POLICY_FILE_VERSION {
         return Err(bad(format!("layout version {version}, this build reads {POLICY_FILE_VERSION}")));
     }
-    let task: Task = get("task")?.parse().map_err(|e| bad(format!("{e}")))?;
+    // Files written before the key was `env` name it `task`.
+    let env: EnvId = get("env").or_else(|_| get("task"))?.parse().map_err(|e| bad(format!("{e}")))?;
     let hidden: Vec<usize> = get("hidden")?.split(',').map(|h| h.trim().parse()).collect::<Result<_, _>>().map_err(|e| bad(format!("hidden: {e}")))?;
     if hidden.len() != 2 {
         return Err(bad(format!("hidden must hold two widths, got {hidden:?}")));
     }
-    let layout = PolicyLayout { obs_dim: task.obs_dim(), act_dim: task.act_dim(), hidden: [hidden[0], hidden[1]] };
+    let layout = PolicyLayout { obs_dim: env.obs_dim(), act_dim: env.act_dim(), hidden: [hidden[0], hidden[1]] };
     let tensors = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("{e:?}")))?;
     let mut individual = vec![0f32; layout.individual_len()];
     for (name, shape, offset) in layout.tensors(false) {
@@ -77,7 +78,7 @@ pub fn read(path: &Path) -> anyhow::Result<PolicyFile> {
             individual[offset + k] = f32::from_le_bytes(chunk.try_into().unwrap());
         }
     }
-    Ok(PolicyFile { task, layout, individual })
+    Ok(PolicyFile { env, layout, individual })
 }
 
 #[cfg(test)]
@@ -89,10 +90,10 @@ mod tests {
         let layout = PolicyLayout { obs_dim: 11, act_dim: 3, hidden: [8, 5] };
         let ind: Vec<f32> = (0..layout.individual_len()).map(|i| i as f32 * 0.5).collect();
         let path = std::env::temp_dir().join(format!("aerl-policy-{}.safetensors", std::process::id()));
-        write(&path, layout, &ind, Task::Hopper).unwrap();
+        write(&path, layout, &ind, EnvId::Hopper).unwrap();
         let back = read(&path).unwrap();
-        assert_eq!((back.task, back.layout, &back.individual), (Task::Hopper, layout, &ind));
-        assert!(write(&path, layout, &ind[1..], Task::Hopper).is_err());
+        assert_eq!((back.env, back.layout, &back.individual), (EnvId::Hopper, layout, &ind));
+        assert!(write(&path, layout, &ind[1..], EnvId::Hopper).is_err());
         let mut bytes = std::fs::read(&path).unwrap();
         bytes.truncate(bytes.len() - 10);
         std::fs::write(&path, &bytes).unwrap();

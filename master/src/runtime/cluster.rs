@@ -22,7 +22,7 @@ use aerl_proto::PROTOCOL_VERSION;
 use aerl_proto::keys::{self, WorkerAd};
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::messages::{self, Blob, BlobId, Outcome, TaskResult, TaskSpec};
-use aerl_worker::{Rollout, Task, task::task_set_id};
+use aerl_worker::{Rollout, EnvId, envs::env_set_id};
 use anyhow::Context;
 use tracing::{debug, info, warn};
 use zenoh::qos::CongestionControl;
@@ -114,7 +114,7 @@ impl BlobStore {
 pub struct Cluster {
     session: Session,
     run: String,
-    task: Task,
+    env: EnvId,
     layout: PolicyLayout,
     events: Sender<Event>,
     shared: Arc<Shared>,
@@ -132,11 +132,11 @@ pub struct Cluster {
 }
 
 impl Cluster {
-    /// Opens the learner's session with `zenoh` and starts serving; rollouts are of `task` with
+    /// Opens the learner's session with `zenoh` and starts serving; rollouts are of `env` with
     /// policies of `layout`; a task unanswered after `task_timeout` goes to another worker.
-    pub fn new(zenoh: zenoh::Config, task: Task, layout: PolicyLayout, task_timeout: Duration, assets: Option<PathBuf>) -> anyhow::Result<Self> {
+    pub fn new(zenoh: zenoh::Config, env: EnvId, layout: PolicyLayout, task_timeout: Duration, assets: Option<PathBuf>) -> anyhow::Result<Self> {
         let session = open(zenoh)?;
-        let mut c = Cluster::on_session(&session, task, layout, task_timeout, assets)?;
+        let mut c = Cluster::on_session(&session, env, layout, task_timeout, assets)?;
         c.owns_session = true;
         Ok(c)
     }
@@ -144,7 +144,7 @@ impl Cluster {
     /// An evaluator of its own run on an open `session` (several runs may share one session and
     /// its workers: an experiment grid). With `assets`, a learner told to stop while no worker is
     /// connected finishes the generation in flight on its own cores (see [`Evaluator::collect`]).
-    pub fn on_session(session: &Session, task: Task, layout: PolicyLayout, task_timeout: Duration, assets: Option<PathBuf>) -> anyhow::Result<Self> {
+    pub fn on_session(session: &Session, env: EnvId, layout: PolicyLayout, task_timeout: Duration, assets: Option<PathBuf>) -> anyhow::Result<Self> {
         let session = session.clone();
         let run = aerl_worker::session::fresh_id('r');
         let shared = Arc::new(Shared { counters: Mutex::default(), slots: Mutex::new(0), blobs: Mutex::default() });
@@ -193,7 +193,7 @@ impl Cluster {
             session: session.clone(),
             run: run.clone(),
             shared: shared.clone(),
-            task_set: task_set_id(),
+            env_set: env_set_id(),
             task_timeout,
             workers: BTreeMap::new(),
             ignored: HashSet::new(),
@@ -209,7 +209,7 @@ impl Cluster {
         Ok(Cluster {
             session,
             run,
-            task,
+            env,
             layout,
             events: tx,
             shared,
@@ -268,8 +268,8 @@ impl Evaluator for Cluster {
             })?;
             specs.push(TaskSpec {
                 id: self.next_task,
-                env: self.task.id().to_string(),
-                task_set: task_set_id(),
+                env: self.env.id().to_string(),
+                env_set: env_set_id(),
                 layout: self.layout,
                 base,
                 noise_seed: t.noise_seed,
@@ -316,7 +316,7 @@ impl Evaluator for Cluster {
                 "stopping with no worker connected: the learner runs this generation's last episodes itself, then checkpoints"
             );
             let _ = self.events.send(Event::Cancel(batch.0));
-            let mut here = crate::runtime::evaluator::InProcess::new(self.task, self.layout, assets, 0)?;
+            let mut here = crate::runtime::evaluator::InProcess::new(self.env, self.layout, assets, 0)?;
             return here.evaluate(tasks);
         }
     }
@@ -387,10 +387,10 @@ struct Dispatcher {
     session: Session,
     run: String,
     shared: Arc<Shared>,
-    task_set: u64,
+    env_set: u64,
     task_timeout: Duration,
     workers: BTreeMap<String, Worker>,
-    /// Tokens of workers that cannot serve this run (another version or task set), logged once.
+    /// Tokens of workers that cannot serve this run (another version or environment set), logged once.
     ignored: HashSet<String>,
     tasks: HashMap<u64, Pending>,
     queue: VecDeque<u64>,
@@ -438,14 +438,14 @@ impl Dispatcher {
         };
         match kind {
             SampleKind::Put => {
-                if ad.version != PROTOCOL_VERSION || ad.task_set != self.task_set {
+                if ad.version != PROTOCOL_VERSION || ad.env_set != self.env_set {
                     if self.ignored.insert(key.to_string()) {
                         warn!(
                             worker = %ad.worker,
-                            "ignoring worker: it speaks protocol v{} with task set {:016x}, this learner v{PROTOCOL_VERSION} with {:016x}; run learner and workers of the same release",
+                            "ignoring worker: it speaks protocol v{} with environment set {:016x}, this learner v{PROTOCOL_VERSION} with {:016x}; run learner and workers of the same release",
                             ad.version,
-                            ad.task_set,
-                            self.task_set
+                            ad.env_set,
+                            self.env_set
                         );
                     }
                     return;

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use aerl_proto::recipe::Recipe;
-use aerl_worker::{Env, Roller, Rollout, RolloutRequest, Task};
+use aerl_worker::{Env, Roller, Rollout, RolloutRequest, EnvId};
 use serde::Serialize;
 
 /// One rollout to run: the base (shared between the tasks that use it), the mutation
@@ -140,10 +140,10 @@ pub struct InProcess {
 }
 
 impl InProcess {
-    /// `threads` rollers of `task` running policies of `layout` (0 threads = one per core).
-    pub fn new(task: Task, layout: PolicyLayout, assets: &Path, threads: usize) -> anyhow::Result<Self> {
+    /// `threads` rollers of `env` running policies of `layout` (0 threads = one per core).
+    pub fn new(env: EnvId, layout: PolicyLayout, assets: &Path, threads: usize) -> anyhow::Result<Self> {
         let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
-        let rollers = (0..threads).map(|_| Ok(Roller::new(Env::new(task, assets)?, layout))).collect::<anyhow::Result<_>>()?;
+        let rollers = (0..threads).map(|_| Ok(Roller::new(Env::new(env, assets)?, layout))).collect::<anyhow::Result<_>>()?;
         Ok(InProcess { rollers, batches: HashMap::new(), next: 0 })
     }
 }

@@ -7,7 +7,7 @@ use std::str::FromStr;
 
 /// One of the supported environments.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-pub enum Task {
+pub enum EnvId {
     HalfCheetah,
     Hopper,
     Walker2d,
@@ -21,9 +21,9 @@ pub use aerl_proto::messages::MAX_EPISODE_STEPS;
 
 /// Identity of this build's task implementations (task ids, dimensions, frame skips and the
 /// worker's version): learner and worker must agree on it for runs to be reproducible.
-pub fn task_set_id() -> u64 {
+pub fn env_set_id() -> u64 {
     let mut text = format!("aerl-worker {}", env!("CARGO_PKG_VERSION"));
-    for t in Task::ALL {
+    for t in EnvId::ALL {
         text.push_str(&format!(";{}:{}:{}:{}", t.id(), t.obs_dim(), t.act_dim(), t.frame_skip()));
     }
     // FNV-1a, 64 bits.
@@ -54,12 +54,12 @@ pub struct RewardTerms {
 }
 
 /// Gymnasium's names of the reward terms this task reports, in `info`.
-pub fn reward_term_names(task: Task) -> &'static [&'static str] {
-    match task {
-        Task::HalfCheetah | Task::Swimmer => &["reward_forward", "reward_ctrl"],
-        Task::Hopper | Task::Walker2d => &["reward_forward", "reward_ctrl", "reward_survive"],
-        Task::Ant => &["reward_forward", "reward_ctrl", "reward_contact", "reward_survive"],
-        Task::InvertedPendulum => &["reward_survive"],
+pub fn reward_term_names(env: EnvId) -> &'static [&'static str] {
+    match env {
+        EnvId::HalfCheetah | EnvId::Swimmer => &["reward_forward", "reward_ctrl"],
+        EnvId::Hopper | EnvId::Walker2d => &["reward_forward", "reward_ctrl", "reward_survive"],
+        EnvId::Ant => &["reward_forward", "reward_ctrl", "reward_contact", "reward_survive"],
+        EnvId::InvertedPendulum => &["reward_survive"],
     }
 }
 
@@ -76,85 +76,85 @@ impl RewardTerms {
     }
 }
 
-impl Task {
+impl EnvId {
     /// Every task, in the paper's order then the two extra ones.
-    pub const ALL: [Task; 6] =
-        [Task::HalfCheetah, Task::Hopper, Task::Walker2d, Task::Swimmer, Task::InvertedPendulum, Task::Ant];
+    pub const ALL: [EnvId; 6] =
+        [EnvId::HalfCheetah, EnvId::Hopper, EnvId::Walker2d, EnvId::Swimmer, EnvId::InvertedPendulum, EnvId::Ant];
 
     /// Gymnasium's id, e.g. `"HalfCheetah-v5"`.
     pub const fn id(self) -> &'static str {
         match self {
-            Task::HalfCheetah => "HalfCheetah-v5",
-            Task::Hopper => "Hopper-v5",
-            Task::Walker2d => "Walker2d-v5",
-            Task::Swimmer => "Swimmer-v5",
-            Task::InvertedPendulum => "InvertedPendulum-v5",
-            Task::Ant => "Ant-v5",
+            EnvId::HalfCheetah => "HalfCheetah-v5",
+            EnvId::Hopper => "Hopper-v5",
+            EnvId::Walker2d => "Walker2d-v5",
+            EnvId::Swimmer => "Swimmer-v5",
+            EnvId::InvertedPendulum => "InvertedPendulum-v5",
+            EnvId::Ant => "Ant-v5",
         }
     }
 
     /// The MJCF file in Gymnasium's asset directory.
     pub const fn xml_file(self) -> &'static str {
         match self {
-            Task::HalfCheetah => "half_cheetah.xml",
-            Task::Hopper => "hopper.xml",
-            Task::Walker2d => "walker2d_v5.xml",
-            Task::Swimmer => "swimmer.xml",
-            Task::InvertedPendulum => "inverted_pendulum.xml",
-            Task::Ant => "ant.xml",
+            EnvId::HalfCheetah => "half_cheetah.xml",
+            EnvId::Hopper => "hopper.xml",
+            EnvId::Walker2d => "walker2d_v5.xml",
+            EnvId::Swimmer => "swimmer.xml",
+            EnvId::InvertedPendulum => "inverted_pendulum.xml",
+            EnvId::Ant => "ant.xml",
         }
     }
 
     /// `mj_step`s per environment step.
     pub const fn frame_skip(self) -> usize {
         match self {
-            Task::HalfCheetah | Task::Ant => 5,
-            Task::Hopper | Task::Walker2d | Task::Swimmer => 4,
-            Task::InvertedPendulum => 2,
+            EnvId::HalfCheetah | EnvId::Ant => 5,
+            EnvId::Hopper | EnvId::Walker2d | EnvId::Swimmer => 4,
+            EnvId::InvertedPendulum => 2,
         }
     }
 
     /// Observation size.
     pub const fn obs_dim(self) -> usize {
         match self {
-            Task::HalfCheetah | Task::Walker2d => 17,
-            Task::Hopper => 11,
-            Task::Swimmer => 8,
-            Task::InvertedPendulum => 4,
-            Task::Ant => 105,
+            EnvId::HalfCheetah | EnvId::Walker2d => 17,
+            EnvId::Hopper => 11,
+            EnvId::Swimmer => 8,
+            EnvId::InvertedPendulum => 4,
+            EnvId::Ant => 105,
         }
     }
 
     /// Action size (`model.nu`).
     pub const fn act_dim(self) -> usize {
         match self {
-            Task::HalfCheetah | Task::Walker2d => 6,
-            Task::Hopper => 3,
-            Task::Swimmer => 2,
-            Task::InvertedPendulum => 1,
-            Task::Ant => 8,
+            EnvId::HalfCheetah | EnvId::Walker2d => 6,
+            EnvId::Hopper => 3,
+            EnvId::Swimmer => 2,
+            EnvId::InvertedPendulum => 1,
+            EnvId::Ant => 8,
         }
     }
 
     /// `reset_noise_scale` and how `qvel` noise is drawn.
     pub const fn reset_noise(self) -> (f64, VelNoise) {
         match self {
-            Task::HalfCheetah => (0.1, VelNoise::Normal),
-            Task::Ant => (0.1, VelNoise::Normal),
-            Task::Hopper | Task::Walker2d => (5e-3, VelNoise::Uniform),
-            Task::Swimmer => (0.1, VelNoise::Uniform),
-            Task::InvertedPendulum => (0.01, VelNoise::Uniform),
+            EnvId::HalfCheetah => (0.1, VelNoise::Normal),
+            EnvId::Ant => (0.1, VelNoise::Normal),
+            EnvId::Hopper | EnvId::Walker2d => (5e-3, VelNoise::Uniform),
+            EnvId::Swimmer => (0.1, VelNoise::Uniform),
+            EnvId::InvertedPendulum => (0.01, VelNoise::Uniform),
         }
     }
 
     /// `ctrl_cost_weight`.
     const fn ctrl_cost_weight(self) -> f64 {
         match self {
-            Task::HalfCheetah => 0.1,
-            Task::Hopper | Task::Walker2d => 1e-3,
-            Task::Swimmer => 1e-4,
-            Task::Ant => 0.5,
-            Task::InvertedPendulum => 0.0,
+            EnvId::HalfCheetah => 0.1,
+            EnvId::Hopper | EnvId::Walker2d => 1e-3,
+            EnvId::Swimmer => 1e-4,
+            EnvId::Ant => 0.5,
+            EnvId::InvertedPendulum => 0.0,
         }
     }
 
@@ -164,14 +164,14 @@ impl Task {
         let mut out = obs.iter_mut();
         let mut put = |v: f64| *out.next().expect("observation buffer matches obs_dim") = v;
         match self {
-            Task::HalfCheetah => s.qpos[1..].iter().chain(s.qvel).for_each(|&v| put(v)),
-            Task::Hopper | Task::Walker2d => {
+            EnvId::HalfCheetah => s.qpos[1..].iter().chain(s.qvel).for_each(|&v| put(v)),
+            EnvId::Hopper | EnvId::Walker2d => {
                 s.qpos[1..].iter().for_each(|&v| put(v));
                 s.qvel.iter().for_each(|&v| put(clip10(v)));
             }
-            Task::Swimmer => s.qpos[2..].iter().chain(s.qvel).for_each(|&v| put(v)),
-            Task::InvertedPendulum => s.qpos.iter().chain(s.qvel).for_each(|&v| put(v)),
-            Task::Ant => {
+            EnvId::Swimmer => s.qpos[2..].iter().chain(s.qvel).for_each(|&v| put(v)),
+            EnvId::InvertedPendulum => s.qpos.iter().chain(s.qvel).for_each(|&v| put(v)),
+            EnvId::Ant => {
                 s.qpos[2..].iter().chain(s.qvel).for_each(|&v| put(v));
                 s.cfrc_ext[1..].iter().flatten().for_each(|&v| put(contact_clip(v)));
             }
@@ -183,7 +183,7 @@ impl Task {
     /// the reward.
     pub(crate) fn forward_position(self, s: &State<'_>) -> f64 {
         match self {
-            Task::Ant => s.xpos[1][0],
+            EnvId::Ant => s.xpos[1][0],
             _ => s.qpos[0],
         }
     }
@@ -193,18 +193,18 @@ impl Task {
         // Comparisons written as Gymnasium writes them, so NaN is unhealthy where it is there.
         let open = |lo: f64, x: f64, hi: f64| lo < x && x < hi;
         match self {
-            Task::HalfCheetah | Task::Swimmer => true,
-            Task::Hopper => {
+            EnvId::HalfCheetah | EnvId::Swimmer => true,
+            EnvId::Hopper => {
                 let (z, angle) = (s.qpos[1], s.qpos[2]);
                 let state_ok = s.qpos[2..].iter().chain(s.qvel).all(|&v| open(-100.0, v, 100.0));
                 state_ok && open(0.7, z, f64::INFINITY) && open(-0.2, angle, 0.2)
             }
-            Task::Walker2d => open(0.8, s.qpos[1], 2.0) && open(-1.0, s.qpos[2], 1.0),
-            Task::Ant => {
+            EnvId::Walker2d => open(0.8, s.qpos[1], 2.0) && open(-1.0, s.qpos[2], 1.0),
+            EnvId::Ant => {
                 let finite = s.qpos.iter().chain(s.qvel).all(|v| v.is_finite());
                 finite && 0.2 <= s.qpos[2] && s.qpos[2] <= 1.0
             }
-            Task::InvertedPendulum => obs.iter().all(|v| v.is_finite()) && obs[1].abs() <= 0.2,
+            EnvId::InvertedPendulum => obs.iter().all(|v| v.is_finite()) && obs[1].abs() <= 0.2,
         }
     }
 
@@ -215,21 +215,21 @@ impl Task {
         let ctrl_cost = self.ctrl_cost_weight() * action.iter().map(|&a| (a as f64) * (a as f64)).sum::<f64>();
         let survive = if healthy { 1.0 } else { 0.0 };
         match self {
-            Task::HalfCheetah | Task::Swimmer => {
+            EnvId::HalfCheetah | EnvId::Swimmer => {
                 let t = RewardTerms { forward: x_velocity, ctrl: -ctrl_cost, ..Default::default() };
                 (x_velocity - ctrl_cost, t, false)
             }
-            Task::Hopper | Task::Walker2d => {
+            EnvId::Hopper | EnvId::Walker2d => {
                 let t = RewardTerms { forward: x_velocity, ctrl: -ctrl_cost, survive, ..Default::default() };
                 ((x_velocity + survive) - ctrl_cost, t, !healthy)
             }
-            Task::Ant => {
+            EnvId::Ant => {
                 let contact_cost =
                     5e-4 * s.cfrc_ext.iter().flatten().map(|&v| contact_clip(v) * contact_clip(v)).sum::<f64>();
                 let t = RewardTerms { forward: x_velocity, ctrl: -ctrl_cost, contact: -contact_cost, survive };
                 ((x_velocity + survive) - (ctrl_cost + contact_cost), t, !healthy)
             }
-            Task::InvertedPendulum => {
+            EnvId::InvertedPendulum => {
                 // reward = int(not terminated): 0 on the step that falls.
                 (survive, RewardTerms { survive, ..Default::default() }, !healthy)
             }
@@ -250,26 +250,26 @@ pub(crate) struct State<'a> {
     pub cfrc_ext: &'a [[f64; 6]],
 }
 
-impl fmt::Display for Task {
+impl fmt::Display for EnvId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.id())
     }
 }
 
-/// A task name that is not one of [`Task::ALL`].
+/// A task name that is not one of [`EnvId::ALL`].
 #[derive(Debug, thiserror::Error)]
-#[error("unknown environment {given:?}; expected one of: {}", Task::ALL.map(Task::id).join(", "))]
+#[error("unknown environment {given:?}; expected one of: {}", EnvId::ALL.map(EnvId::id).join(", "))]
 pub struct UnknownTask {
     /// What was given.
     pub given: String,
 }
 
-impl FromStr for Task {
+impl FromStr for EnvId {
     type Err = UnknownTask;
     /// Accepts Gymnasium's id (`HalfCheetah-v5`), case-insensitively, with or without `-v5`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let want = s.trim().to_ascii_lowercase();
-        Task::ALL
+        EnvId::ALL
             .into_iter()
             .find(|t| {
                 let id = t.id().to_ascii_lowercase();
@@ -285,11 +285,11 @@ mod tests {
 
     #[test]
     fn parses_ids() {
-        for t in Task::ALL {
-            assert_eq!(t.id().parse::<Task>().unwrap(), t);
+        for t in EnvId::ALL {
+            assert_eq!(t.id().parse::<EnvId>().unwrap(), t);
         }
-        assert_eq!("halfcheetah".parse::<Task>().unwrap(), Task::HalfCheetah);
-        let e = "HalfCheetah-v4".parse::<Task>().unwrap_err().to_string();
+        assert_eq!("halfcheetah".parse::<EnvId>().unwrap(), EnvId::HalfCheetah);
+        let e = "HalfCheetah-v4".parse::<EnvId>().unwrap_err().to_string();
         assert!(e.contains("HalfCheetah-v4") && e.contains("Ant-v5"), "{e}");
     }
 }
