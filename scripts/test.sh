@@ -10,9 +10,12 @@ cd "$(dirname "$0")/.."
 need=()
 command -v openssl >/dev/null 2>&1 || need+=(openssl)
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || [ -n "${AERL_FONT:-}" ] || need+=(fonts-dejavu-core)
+# Tests that need a Docker daemon are ignored by default and run where one answers.
+harness=()
 if docker info >/dev/null 2>&1; then
     command -v debootstrap >/dev/null 2>&1 || need+=(debootstrap)
     command -v readelf >/dev/null 2>&1 || need+=(binutils)
+    harness+=(--include-ignored)
 else
     echo "aerl tests: no Docker daemon here: the deployment tests (tests/tests/deploy_compose.rs) are skipped" >&2
 fi
@@ -26,10 +29,38 @@ if [ ${#need[@]} -gt 0 ]; then
     fi
 fi
 if [ "$#" -eq 0 ]; then set -- --workspace; fi
+# The harness's arguments go after the caller's `--`, or after one of our own.
+case " $* " in *" -- "*) ;; *) [ ${#harness[@]} -gt 0 ] && set -- "$@" -- ;; esac
 log="$(mktemp)"
-trap 'rm -f "$log"' EXIT
+started="$(mktemp)"
+trap 'rm -f "$log" "$started"' EXIT
 status=0
-cargo test "$@" 2>&1 | tee "$log" || status=$?
-awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i } }
-     END { printf "aerl tests: %d passed, %d failed\n", p, f }' "$log"
+# Every process the tests start inherits this mark, so that those left behind can be found.
+export AERL_TEST_RUN="tests-$$-$(date +%s%N)"
+# One build serves the tests, `scripts/aerl` and the images: the release profile.
+cargo test --release "$@" ${harness[@]+"${harness[@]}"} 2>&1 | tee "$log" || status=$?
+# No learner or worker the tests started may outlive them (those still finishing their last
+# episode after a SIGTERM get 10 s).
+leftovers() {
+    local p exe
+    for p in /proc/[0-9]*; do
+        exe="$(readlink "$p/exe" 2>/dev/null)" || continue
+        case "$(basename "${exe% (deleted)}")" in aerl | aerl-worker) ;; *) continue ;; esac
+        tr '\0' '\n' <"$p/environ" 2>/dev/null | grep -qxF "AERL_TEST_RUN=$AERL_TEST_RUN" || continue
+        echo "${p#/proc/} $exe"
+    done
+}
+for _ in $(seq 10); do
+    left="$(leftovers)"
+    [ -z "$left" ] && break
+    sleep 1
+done
+if [ -n "$left" ]; then
+    echo "aerl tests: processes the tests started are still running (killed now):" >&2
+    echo "$left" >&2
+    echo "$left" | awk '{ print $1 }' | xargs -r kill -9
+    status=1
+fi
+awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i; if ($(i+1) ~ /^ignored/) s += $i } }
+     END { printf "aerl tests: %d passed, %d failed, %d skipped\n", p, f, s }' "$log"
 exit "$status"

@@ -14,8 +14,9 @@
 //!   both sides log;
 //! - a worker container limited to one CPU takes one slot by default.
 //!
-//! Each scenario is its own compose project. On a machine without a Docker daemon or compose
-//! tool they are skipped, and `scripts/test.sh` says so.
+//! Each scenario is its own compose project. They need a Docker daemon and a compose tool, so
+//! they are ignored by default; `scripts/test.sh` runs them where a daemon answers, and counts
+//! them as skipped where none does. Run by hand without one, they fail and say why.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -42,10 +43,10 @@ fn compose_tool() -> Option<Vec<String>> {
         .map(|c| c.into_iter().map(String::from).collect())
 }
 
-/// Whether the scenarios can run, once the images are built (once per test binary). Scenarios
-/// may run side by side: each has its own project, network and port, and its workers mostly
-/// sleep (the episodes are slowed down), so they hardly compete for the CPU.
-fn setup() -> Option<()> {
+/// Builds the images once per test binary; panics, saying why, where there is no Docker daemon
+/// or compose tool. Scenarios may run side by side: each has its own project, network and port,
+/// and its workers mostly sleep (the episodes are slowed down), so they hardly compete for the CPU.
+fn setup() {
     static IMAGES: OnceLock<Option<Vec<String>>> = OnceLock::new();
     let tool = IMAGES.get_or_init(|| {
         let tool = compose_tool()?;
@@ -60,11 +61,7 @@ fn setup() -> Option<()> {
         assert!(out.status.success(), "deploy/build-images.sh failed:\n{}", String::from_utf8_lossy(&out.stderr));
         Some(tool)
     });
-    if tool.is_none() {
-        eprintln!("deploy_compose: skipped: no Docker daemon or compose tool on this machine");
-        return None;
-    }
-    Some(())
+    assert!(tool.is_some(), "no Docker daemon or compose tool here: these tests need both (scripts/test.sh skips them where none runs)");
 }
 
 /// The image tag the tests build and use (never a user's `latest`).
@@ -235,8 +232,9 @@ fn workers_per_row(p: &Project) -> Vec<u64> {
 }
 
 #[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
 fn compose_up_with_three_workers_trains_like_in_process() {
-    let Some(()) = setup() else { return };
+    setup();
     let p = Project::new("up", &[], WORKER, "");
     p.ok(&["up", "-d", "--scale", "worker=3"]);
     assert_eq!(p.learner_exit(Duration::from_secs(300)), 0, "{}", tail(&p.logs("learner")));
@@ -254,8 +252,9 @@ fn compose_up_with_three_workers_trains_like_in_process() {
 }
 
 #[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
 fn a_killed_worker_container_changes_nothing() {
-    let Some(()) = setup() else { return };
+    setup();
     let p = Project::new("kill", &[], WORKER, "");
     p.ok(&["up", "-d", "--scale", "worker=3"]);
     // Half a second into generation 3's episodes.
@@ -269,8 +268,9 @@ fn a_killed_worker_container_changes_nothing() {
 }
 
 #[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
 fn a_worker_cut_off_longer_than_the_task_timeout_and_reconnected_changes_nothing() {
-    let Some(()) = setup() else { return };
+    setup();
     let p = Project::new("partition", &[], WORKER, "");
     p.ok(&["up", "-d", "--scale", "worker=2"]);
     p.wait_rows(2, Duration::from_millis(300));
@@ -290,8 +290,9 @@ fn a_worker_cut_off_longer_than_the_task_timeout_and_reconnected_changes_nothing
 }
 
 #[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
 fn scaling_workers_from_one_to_four_mid_run_changes_nothing() {
-    let Some(()) = setup() else { return };
+    setup();
     let p = Project::new("scale", &[], WORKER, "");
     p.ok(&["up", "-d", "--scale", "worker=1"]);
     p.wait_rows(2, Duration::ZERO);
@@ -303,8 +304,9 @@ fn scaling_workers_from_one_to_four_mid_run_changes_nothing() {
 }
 
 #[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
 fn a_learner_killed_with_sigkill_resumes_with_compose_run() {
-    let Some(()) = setup() else { return };
+    setup();
     let p = Project::new("resume", &[], WORKER, "");
     p.ok(&["up", "-d", "--scale", "worker=2"]);
     p.wait_rows(4, Duration::from_millis(500));
@@ -325,8 +327,9 @@ fn a_learner_killed_with_sigkill_resumes_with_compose_run() {
 /// `docker compose stop` stops the workers first; the learner, told to stop with no worker left,
 /// finishes its generation itself, checkpoints and exits 0, and the run continues later.
 #[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
 fn compose_stop_checkpoints_and_the_run_continues() {
-    let Some(()) = setup() else { return };
+    setup();
     let p = Project::new("stop", &[], WORKER, "");
     p.ok(&["up", "-d", "--scale", "worker=2"]);
     p.wait_rows(3, Duration::from_millis(300));
@@ -346,8 +349,9 @@ fn compose_stop_checkpoints_and_the_run_continues() {
 }
 
 #[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
 fn the_tls_variant_trains_and_refuses_a_worker_of_another_ca() {
-    let Some(()) = setup() else { return };
+    setup();
     let tls_worker = "\"--zenoh-config\", \"deploy/zenoh/worker.json5\", \"--connect\", \"tls/learner:7447\", \"--slots\", \"1\", \"--step-sleep-us\", \"1000\"";
     let make = |dir: &Path| {
         let out = Command::new("bash").arg(repo().join("deploy/make-certs.sh")).arg(dir).arg("learner").output().unwrap();
@@ -381,8 +385,9 @@ fn the_tls_variant_trains_and_refuses_a_worker_of_another_ca() {
 }
 
 #[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
 fn a_worker_container_limited_to_one_cpu_takes_one_slot() {
-    let Some(()) = setup() else { return };
+    setup();
     // It waits for a router that never answers; it says its slots while it connects.
     let name = format!("aerlt{}-cpus", std::process::id());
     docker(&["run", "-d", "--network", "none", "--name", &name, "--cpus", "1", &format!("aerl-worker:{TAG}"), "--connect", "tcp/127.0.0.1:1"]);
