@@ -7,9 +7,9 @@
 use std::process::Command;
 use std::sync::Arc;
 
+use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::Config;
 use aerl_master::runtime::evaluator::{EvalTask, Evaluator, InProcess};
-use aerl_master::algo::trainer::Trainer;
 use aerl_worker::Mode;
 
 fn arg(name: &str, default: &str) -> String {
@@ -50,17 +50,27 @@ fn main() -> anyhow::Result<()> {
                 .collect();
             let r = ev.evaluate(tasks)?.iter().map(|r| r.fitness).sum::<f64>() / 10.0;
             let row = last.unwrap();
-            println!("aerl sac  seed {seed}: return {r:>8.1} after {} env steps, {} updates, {:.0} s", row.env_steps, row.sac_updates, t0.elapsed().as_secs_f64());
+            println!(
+                "aerl sac  seed {seed}: return {r:>8.1} after {} env steps, {} updates, {:.0} s",
+                row.env_steps,
+                row.sac_updates,
+                t0.elapsed().as_secs_f64()
+            );
             ours.push(r);
         }
         if only != "aerl" {
             let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/sb3_learning.py");
-            let out = Command::new(&python).args([peer, &env, &steps.to_string(), &seed.to_string(), &threads.to_string()]).output()?;
+            let out = Command::new(&python)
+                .args([peer, &env, &steps.to_string(), &seed.to_string(), &threads.to_string()])
+                .output()?;
             anyhow::ensure!(out.status.success(), "sb3_learning.py failed: {}", String::from_utf8_lossy(&out.stderr));
             let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
             let mut parts = text.split_whitespace();
             let r: f64 = parts.next().unwrap_or("nan").parse()?;
-            println!("sb3 sac   seed {seed}: return {r:>8.1} after {steps} env steps, {:.0} s", parts.next().unwrap_or("nan").parse::<f64>()?);
+            println!(
+                "sb3 sac   seed {seed}: return {r:>8.1} after {steps} env steps, {:.0} s",
+                parts.next().unwrap_or("nan").parse::<f64>()?
+            );
             theirs.push(r);
         }
     }

@@ -73,7 +73,10 @@ fn main() -> anyhow::Result<()> {
             .collect()
     };
     let first = run_ours();
-    println!("{} on {device_name}, {threads} threads, batch 256, ({hidden}, {hidden}) networks, {BLOCKS} blocks of {block} updates", env.id());
+    println!(
+        "{} on {device_name}, {threads} threads, batch 256, ({hidden}, {hidden}) networks, {BLOCKS} blocks of {block} updates",
+        env.id()
+    );
     let ours = Rates::of(first.iter().copied());
     println!("AERL SAC  {ours} (before the peer)");
     // The floor and the machine's throughput: torch's own threads, as many as the update had.
@@ -83,7 +86,11 @@ fn main() -> anyhow::Result<()> {
     let floor = Rates::of((0..BLOCKS).map(|_| 1.0 / time_products(&products, block, device)));
     let peak = machine_gflops(device);
     println!("floor     {floor}: its {} matrix products alone ({:.3} GFLOP)", products.len(), flop / 1e9);
-    println!("          the update takes {:.2}x the floor (median blocks), {:.2}x (best blocks)", floor.median / ours.median, floor.best / ours.best);
+    println!(
+        "          the update takes {:.2}x the floor (median blocks), {:.2}x (best blocks)",
+        floor.median / ours.median,
+        floor.best / ours.best
+    );
     println!(
         "GFLOP/s   update {:.1}, products alone {:.1} (best blocks), this machine's sgemm (1024^3) {:.1}: the update at {:.0}% of it",
         flop * ours.best / 1e9,
@@ -94,7 +101,15 @@ fn main() -> anyhow::Result<()> {
     let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-sac.sh");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/sb3_sac.py");
     let out = Command::new(python)
-        .args([peer, env.id(), &updates.to_string(), &threads.to_string(), &device_name, &BLOCKS.to_string(), &hidden.to_string()])
+        .args([
+            peer,
+            env.id(),
+            &updates.to_string(),
+            &threads.to_string(),
+            &device_name,
+            &BLOCKS.to_string(),
+            &hidden.to_string(),
+        ])
         .output()?;
     anyhow::ensure!(out.status.success(), "sb3_sac.py failed: {}", String::from_utf8_lossy(&out.stderr));
     let sb3 = String::from_utf8_lossy(&out.stdout);
@@ -106,7 +121,11 @@ fn main() -> anyhow::Result<()> {
     println!("AERL SAC  {} (after the peer)", Rates::of(second.iter().copied()));
     let ours = Rates::of(first.into_iter().chain(second));
     println!("AERL SAC  {ours} (both runs)");
-    println!("ratio     {:>8.2}x (median blocks), {:.2}x (best blocks)", ours.median / sb3.median, ours.best / sb3.best);
+    println!(
+        "ratio     {:>8.2}x (median blocks), {:.2}x (best blocks)",
+        ours.median / sb3.median,
+        ours.best / sb3.best
+    );
     Ok(())
 }
 
@@ -130,7 +149,14 @@ impl Rates {
 
 impl std::fmt::Display for Rates {
     fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-        write!(f, "{:>8.1} updates/s median block, {:.1} best ({:.2} / {:.2} ms/update)", self.median, self.best, 1e3 / self.median, 1e3 / self.best)
+        write!(
+            f,
+            "{:>8.1} updates/s median block, {:.1} best ({:.2} / {:.2} ms/update)",
+            self.median,
+            self.best,
+            1e3 / self.median,
+            1e3 / self.best
+        )
     }
 }
 
@@ -156,15 +182,32 @@ fn update_products(l: &PolicyLayout, b: usize) -> Vec<(usize, usize, usize, usiz
     p.extend(actor);
     p.extend(critic);
     p.extend([(2, b / 2, h2, h1), (2, b / 2, h1, a)]);
-    p.extend([(1, h2, b, a), (1, b, a, h2), (1, h2, b, a), (1, b, a, h2), (1, h1, b, h2), (1, b, h2, h1), (1, h1, b, o)]);
+    p.extend([
+        (1, h2, b, a),
+        (1, b, a, h2),
+        (1, h2, b, a),
+        (1, b, a, h2),
+        (1, h1, b, h2),
+        (1, b, h2, h1),
+        (1, h1, b, o),
+    ]);
     p
 }
 
 /// Seconds per update of `products` alone, run `updates` times into preallocated outputs.
 fn time_products(products: &[(usize, usize, usize, usize)], updates: usize, device: Device) -> f64 {
-    let t = |d: &[usize]| tch::Tensor::randn(d.iter().map(|&x| x as i64).collect::<Vec<_>>(), (tch::Kind::Float, device));
-    let mut ops: Vec<(tch::Tensor, tch::Tensor, tch::Tensor)> =
-        products.iter().map(|&(bt, m, k, n)| if bt == 1 { (t(&[m, k]), t(&[k, n]), t(&[m, n])) } else { (t(&[bt, m, k]), t(&[bt, k, n]), t(&[bt, m, n])) }).collect();
+    let t =
+        |d: &[usize]| tch::Tensor::randn(d.iter().map(|&x| x as i64).collect::<Vec<_>>(), (tch::Kind::Float, device));
+    let mut ops: Vec<(tch::Tensor, tch::Tensor, tch::Tensor)> = products
+        .iter()
+        .map(|&(bt, m, k, n)| {
+            if bt == 1 {
+                (t(&[m, k]), t(&[k, n]), t(&[m, n]))
+            } else {
+                (t(&[bt, m, k]), t(&[bt, k, n]), t(&[bt, m, n]))
+            }
+        })
+        .collect();
     let mut run = |times: usize| {
         for _ in 0..times {
             for (x, y, out) in ops.iter_mut() {
@@ -185,17 +228,16 @@ fn time_products(products: &[(usize, usize, usize, usize)], updates: usize, devi
 fn machine_gflops(device: Device) -> f64 {
     let (n, reps) = (1024i64, 30);
     let x = tch::Tensor::randn([n, n], (tch::Kind::Float, device));
-    let mut out = tch::Tensor::zeros([n, n], (tch::Kind::Float, device));
+    let out = tch::Tensor::zeros([n, n], (tch::Kind::Float, device));
     for _ in 0..3 {
-        let _ = x.mm_out(&mut out, &x);
+        let _ = x.mm_out(&out, &x);
     }
     let t0 = Instant::now();
     for _ in 0..reps {
-        let _ = x.mm_out(&mut out, &x);
+        let _ = x.mm_out(&out, &x);
     }
     if device != Device::Cpu {
         tch::Cuda::synchronize(0);
     }
     2.0 * (n * n * n) as f64 * reps as f64 / t0.elapsed().as_secs_f64() / 1e9
 }
-

@@ -30,8 +30,20 @@ fn minibatch(layout: &PolicyLayout, rows: i64, rng: &mut NoiseRng, device: Devic
     };
     let (o, a) = (layout.obs_dim as i64, layout.act_dim as i64);
     let terminated = Tensor::from_slice(&(0..rows).map(|i| (i % 9 == 4) as i32 as f32).collect::<Vec<_>>());
-    let b = Minibatch { obs: normal(&[rows, o]), act: normal(&[rows, a]).tanh(), reward: normal(&[rows]), next_obs: normal(&[rows, o]), terminated };
-    Minibatch { obs: b.obs.to_device(device), act: b.act.to_device(device), reward: b.reward.to_device(device), next_obs: b.next_obs.to_device(device), terminated: b.terminated.to_device(device) }
+    let b = Minibatch {
+        obs: normal(&[rows, o]),
+        act: normal(&[rows, a]).tanh(),
+        reward: normal(&[rows]),
+        next_obs: normal(&[rows, o]),
+        terminated,
+    };
+    Minibatch {
+        obs: b.obs.to_device(device),
+        act: b.act.to_device(device),
+        reward: b.reward.to_device(device),
+        next_obs: b.next_obs.to_device(device),
+        terminated: b.terminated.to_device(device),
+    }
 }
 
 /// The largest difference between `a` and `b` over the largest magnitude of `b`.
@@ -65,21 +77,34 @@ fn main() -> ExitCode {
     let mut ok = true;
     let mut worst_loss = 0f64;
     for u in 0..UPDATES {
-        let (a, b) = (minibatch(&layout, 256, &mut rng_here, Device::Cpu), minibatch(&layout, 256, &mut rng_there, other.device()));
+        let (a, b) = (
+            minibatch(&layout, 256, &mut rng_here, Device::Cpu),
+            minibatch(&layout, 256, &mut rng_there, other.device()),
+        );
         let (s, t) = (here.update(&a, Some(&best_here)), there.update(&b, Some(&best_there)));
         if u == 0 {
             let (x, y): (SacState, SacState) = (here.state(), there.state());
-            for (what, p, q) in [("actor's", &x.actor_opt.m, &y.actor_opt.m), ("critics'", &x.critic_opt.m, &y.critic_opt.m)] {
+            for (what, p, q) in
+                [("actor's", &x.actor_opt.m, &y.actor_opt.m), ("critics'", &x.critic_opt.m, &y.critic_opt.m)]
+            {
                 let d = relative(q, p);
-                println!("first update, the {what} gradient: {device_name} differs from cpu by {d:.2e} of its largest value (tolerance {GRADIENT_TOLERANCE:.0e})");
+                println!(
+                    "first update, the {what} gradient: {device_name} differs from cpu by {d:.2e} of its largest value (tolerance {GRADIENT_TOLERANCE:.0e})"
+                );
                 ok &= d <= GRADIENT_TOLERANCE;
             }
         }
-        for (what, p, q) in [("critic loss", s.critic_loss, t.critic_loss), ("actor loss", s.actor_loss, t.actor_loss), ("alpha loss", s.alpha_loss, t.alpha_loss)] {
+        for (what, p, q) in [
+            ("critic loss", s.critic_loss, t.critic_loss),
+            ("actor loss", s.actor_loss, t.actor_loss),
+            ("alpha loss", s.alpha_loss, t.alpha_loss),
+        ] {
             let d = (p - q).abs() / p.abs().max(1e-6);
             worst_loss = worst_loss.max(d);
             if d > LOSS_TOLERANCE {
-                println!("update {u}: {what} {q} on {device_name}, {p} on cpu (relative {d:.2e}, tolerance {LOSS_TOLERANCE:.0e})");
+                println!(
+                    "update {u}: {what} {q} on {device_name}, {p} on cpu (relative {d:.2e}, tolerance {LOSS_TOLERANCE:.0e})"
+                );
                 ok = false;
             }
         }

@@ -245,8 +245,10 @@ impl Config {
 
     /// Reads a TOML file: `preset` (default `aesac`) gives the defaults, the file's keys override them.
     pub fn from_file(path: &Path) -> anyhow::Result<Config> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config file {}", path.display()))?;
-        let table: toml::Table = toml::from_str(&text).with_context(|| format!("{} is not valid TOML", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("cannot read config file {}", path.display()))?;
+        let table: toml::Table =
+            toml::from_str(&text).with_context(|| format!("{} is not valid TOML", path.display()))?;
         let preset = match table.get("preset") {
             Some(toml::Value::String(p)) => p.clone(),
             Some(other) => bail!("{}: preset must be a string, got {other}", path.display()),
@@ -276,19 +278,25 @@ impl Config {
         let mut table = toml::Table::try_from(&*self)?;
         if !table.contains_key(key) {
             let known: Vec<&String> = table.keys().collect();
-            bail!("unknown key {key:?}; the keys are: {}", known.iter().map(|k| k.as_str()).collect::<Vec<_>>().join(", "));
+            bail!(
+                "unknown key {key:?}; the keys are: {}",
+                known.iter().map(|k| k.as_str()).collect::<Vec<_>>().join(", ")
+            );
         }
         let old = table.insert(key.to_string(), value.clone()).unwrap();
-        *self = toml::Value::Table(table)
-            .try_into()
-            .map_err(|e| anyhow::anyhow!("{key} = {value}: {e} (it was {old})"))?;
+        *self =
+            toml::Value::Table(table).try_into().map_err(|e| anyhow::anyhow!("{key} = {value}: {e} (it was {old})"))?;
         Ok(())
     }
 
     /// The policy network's layout for this configuration's task.
     pub fn layout(&self) -> anyhow::Result<aerl_proto::layout::PolicyLayout> {
         let env = self.env_id()?;
-        Ok(aerl_proto::layout::PolicyLayout { obs_dim: env.obs_dim(), act_dim: env.act_dim(), hidden: [self.hidden, self.hidden] })
+        Ok(aerl_proto::layout::PolicyLayout {
+            obs_dim: env.obs_dim(),
+            act_dim: env.act_dim(),
+            hidden: [self.hidden, self.hidden],
+        })
     }
 
     /// The task this configuration trains on.
@@ -312,7 +320,14 @@ impl Config {
             }
             Ok(())
         };
-        for (k, v) in [("l_min", self.l_min), ("l_max", self.l_max), ("v_b", self.v_b), ("v_max", self.v_max), ("crossover_fraction", self.crossover_fraction), ("tau", self.tau)] {
+        for (k, v) in [
+            ("l_min", self.l_min),
+            ("l_max", self.l_max),
+            ("v_b", self.v_b),
+            ("v_max", self.v_max),
+            ("crossover_fraction", self.crossover_fraction),
+            ("tau", self.tau),
+        ] {
             unit(k, v)?;
         }
         if self.gamma < 0.0 || self.gamma >= 1.0 {
@@ -321,7 +336,12 @@ impl Config {
         if self.l_min > self.l_max {
             bail!("l_min = {} is greater than l_max = {}; need l_min <= l_max", self.l_min, self.l_max);
         }
-        for (k, v) in [("beta_es", self.beta_es), ("beta_rl", self.beta_rl), ("lambda_start", self.lambda_start), ("chi", self.chi)] {
+        for (k, v) in [
+            ("beta_es", self.beta_es),
+            ("beta_rl", self.beta_rl),
+            ("lambda_start", self.lambda_start),
+            ("chi", self.chi),
+        ] {
             positive(k, v)?;
         }
         if !(self.lambda_final > 0.0 && self.lambda_final <= self.lambda_start) {
@@ -349,7 +369,11 @@ impl Config {
             }
             let n_cx = (self.crossover_fraction * self.n_all as f64).round() as usize;
             // The adaptive module may raise N_RL to round(l_max * N_ALL).
-            let most_rl = if self.adaptive { self.n_rl.max((self.l_max * self.n_all as f64).round() as usize) } else { self.n_rl };
+            let most_rl = if self.adaptive {
+                self.n_rl.max((self.l_max * self.n_all as f64).round() as usize)
+            } else {
+                self.n_rl
+            };
             if most_rl + n_cx > self.n_all {
                 bail!(
                     "n_all = {} is too small: N_RL up to {most_rl} plus N_CX = {n_cx} crossover individuals need n_all >= {}",

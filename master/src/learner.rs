@@ -33,8 +33,11 @@ pub fn prepare(device: &str) -> anyhow::Result<LearnerDevice> {
             tch::utils::version_cudnn(),
             tch::Cuda::device_count()
         ),
-        Ok(()) => "torch's CUDA library is loaded, but CUDA finds no device: no NVIDIA driver, or no GPU passed in".to_string(),
-        Err(why) => format!("torch's CUDA library libtorch_cuda.so is {why}: a CPU-only libtorch or image (the learner-cuda image has it)"),
+        Ok(()) => "torch's CUDA library is loaded, but CUDA finds no device: no NVIDIA driver, or no GPU passed in"
+            .to_string(),
+        Err(why) => format!(
+            "torch's CUDA library libtorch_cuda.so is {why}: a CPU-only libtorch or image (the learner-cuda image has it)"
+        ),
     };
     let chosen = match device {
         "cpu" => Device::Cpu,
@@ -52,7 +55,10 @@ pub fn prepare(device: &str) -> anyhow::Result<LearnerDevice> {
         // splitting each small product over threads as well would only add synchronisation.
         tch::set_num_threads(1);
     }
-    tracing::info!("learner device: {} ({device} requested; {libtorch})", if chosen == Device::Cpu { "cpu" } else { "cuda:0" });
+    tracing::info!(
+        "learner device: {} ({device} requested; {libtorch})",
+        if chosen == Device::Cpu { "cpu" } else { "cuda:0" }
+    );
     Ok(LearnerDevice { device: chosen })
 }
 
@@ -67,7 +73,11 @@ fn load_torch_cuda() -> Result<(), String> {
             return Ok(());
         }
         let e = libc::dlerror();
-        Err(if e.is_null() { "missing".to_string() } else { format!("missing ({})", std::ffi::CStr::from_ptr(e).to_string_lossy()) })
+        Err(if e.is_null() {
+            "missing".to_string()
+        } else {
+            format!("missing ({})", std::ffi::CStr::from_ptr(e).to_string_lossy())
+        })
     }
 }
 

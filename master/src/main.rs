@@ -3,7 +3,6 @@
 use std::process::ExitCode;
 
 use aerl_master::cmd::{Failed, eval, grid, plot, report, resume, train};
-use aerl_master::config::PRESETS;
 use clap::{Parser, Subcommand};
 
 /// AERL: Adaptive Evolutionary Soft Actor-Critic on MuJoCo.
@@ -59,9 +58,6 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("aerl: {e:#}");
-            if format!("{e:#}").contains("unknown preset") {
-                eprintln!("presets: {}", PRESETS.join(", "));
-            }
             ExitCode::from(if e.downcast_ref::<Failed>().is_some() { 1 } else { 2 })
         }
     }

@@ -21,7 +21,7 @@ use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::{Config, EsGradientOver};
 use aerl_master::outputs::metrics::Row;
 use aerl_master::runtime::evaluator::{Batch, EvalTask, Evaluator, InProcess};
-use aerl_worker::{Mode, Rollout, EnvId};
+use aerl_worker::{EnvId, Mode, Rollout};
 
 fn assets() -> std::path::PathBuf {
     std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run through scripts/test.sh"))
@@ -68,7 +68,11 @@ fn small(preset: &str) -> Config {
 
 fn trainer(cfg: &Config) -> (Trainer<Recording>, Log) {
     let log: Log = Rc::default();
-    let ev = Recording { inner: InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap(), submitted: HashMap::new(), log: log.clone() };
+    let ev = Recording {
+        inner: InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap(),
+        submitted: HashMap::new(),
+        log: log.clone(),
+    };
     (Trainer::new(cfg.clone(), aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap(), log)
 }
 
@@ -111,7 +115,11 @@ fn mirrored_pairs_share_their_base_and_their_episode_seed() {
             assert!(pairs.len() >= 6, "generation {g}: only {} individuals in complete pairs", pairs.len());
             for &i in &pairs {
                 let j = *pairs.iter().find(|&&j| j != i && tasks[j].noise_seed == tasks[i].noise_seed).unwrap();
-                assert_eq!(tasks[i].blob[..], tasks[j].blob[..], "generation {g}: the pair {i}, {j} mutates two different bases");
+                assert_eq!(
+                    tasks[i].blob[..],
+                    tasks[j].blob[..],
+                    "generation {g}: the pair {i}, {j} mutates two different bases"
+                );
                 assert_eq!(
                     tasks[i].env_seed == tasks[j].env_seed,
                     shared,
@@ -152,27 +160,43 @@ fn seed_described_bases_rebuild_the_learners_exact_parameters() {
                 published.push(bits(blob));
             }
         }
-        published.extend(previous.drain(..));
+        published.append(&mut previous);
         for (i, task) in tasks.iter().enumerate() {
             let recipe = &task.blob.recipe;
-            assert!(recipe.steps.len() <= aerl_proto::recipe::MAX_RECIPE_STEPS, "generation {g}, task {i}: {} steps", recipe.steps.len());
+            assert!(
+                recipe.steps.len() <= aerl_proto::recipe::MAX_RECIPE_STEPS,
+                "generation {g}, task {i}: {} steps",
+                recipe.steps.len()
+            );
             if recipe.as_blob().is_some() {
                 continue;
             }
             for leaf in recipe.blobs() {
-                assert!(published.contains(&bits(leaf)), "generation {g}, task {i}: its recipe reads a blob that is no mean, actor or elite");
+                assert!(
+                    published.contains(&bits(leaf)),
+                    "generation {g}, task {i}: its recipe reads a blob that is no mean, actor or elite"
+                );
             }
             crossover_recipes += 1;
             let mut exact = vec![0f32; n];
             aerl_proto::noise::perturb(&task.blob[..n], task.noise_seed, task.sign * task.lambda, &mut exact);
             previous.push(bits(&exact));
             let rebuilt = recipe.build(&layout).unwrap();
-            assert_eq!(bits(&rebuilt), bits(&task.blob), "generation {g}, task {i}: the rebuilt base differs from the learner's");
+            assert_eq!(
+                bits(&rebuilt),
+                bits(&task.blob),
+                "generation {g}, task {i}: the rebuilt base differs from the learner's"
+            );
             // The individual itself, as a worker mutates it and as the learner ranks it.
             let mut worker = vec![0f32; n];
             aerl_proto::noise::perturb(&rebuilt[..n], task.noise_seed, task.sign * task.lambda, &mut worker);
             let mut learner = vec![0f32; n];
-            NoiseTable::new([task.noise_seed], n).perturb(&task.blob[..n], task.noise_seed, task.sign * task.lambda, &mut learner);
+            NoiseTable::new([task.noise_seed], n).perturb(
+                &task.blob[..n],
+                task.noise_seed,
+                task.sign * task.lambda,
+                &mut learner,
+            );
             assert_eq!(bits(&worker), bits(&learner), "generation {g}, task {i}: the individuals differ");
         }
     }
@@ -201,11 +225,17 @@ fn the_es_update_takes_complete_pairs_only_for_every_n_rl() {
             let after = t.state();
             let (tasks, out) = population(&log);
             let n_cx = 4;
-            let members: Vec<usize> =
-                complete_pairs(&tasks).into_iter().filter(|&i| over == EsGradientOver::All || i >= n_rl + n_cx).collect();
+            let members: Vec<usize> = complete_pairs(&tasks)
+                .into_iter()
+                .filter(|&i| over == EsGradientOver::All || i >= n_rl + n_cx)
+                .collect();
             let label = format!("N_RL = {n_rl}, es_gradient = {over:?}");
             let lone = (n_rl % 2) + ((cfg.n_all - n_rl - n_cx) % 2);
-            assert_eq!(complete_pairs(&tasks).len(), cfg.n_all - lone, "{label}: the odd kinds hold one lone individual each");
+            assert_eq!(
+                complete_pairs(&tasks).len(),
+                cfg.n_all - lone,
+                "{label}: the odd kinds hold one lone individual each"
+            );
 
             let dim = before.mean.len();
             let noise = NoiseTable::new(tasks.iter().map(|t| t.noise_seed), dim);
@@ -213,8 +243,11 @@ fn the_es_update_takes_complete_pairs_only_for_every_n_rl() {
             let mut adam = Adam::new(dim, cfg.beta_es);
             if !members.is_empty() {
                 let u = centered_ranks(&members.iter().map(|&i| out[i].fitness).collect::<Vec<_>>());
-                let m: Vec<Member> =
-                    members.iter().zip(&u).map(|(&i, &utility)| Member { seed: tasks[i].noise_seed, sign: tasks[i].sign, utility }).collect();
+                let m: Vec<Member> = members
+                    .iter()
+                    .zip(&u)
+                    .map(|(&i, &utility)| Member { seed: tasks[i].noise_seed, sign: tasks[i].sign, utility })
+                    .collect();
                 adam.ascend(&mut want, &gradient(&m, cfg.lambda_start, &noise));
             }
             assert!(after.mean == want, "{label}: the ES mean is not one Adam step on the complete pairs' gradient");
@@ -259,7 +292,10 @@ fn a_triggered_phase_runs_the_updates_of_every_generation_since_the_last() {
                 let want = if catch_up { (g + 1) * per } else { phases * per };
                 assert_eq!(row.sac_updates, want, "generation {g}, catch-up {catch_up}");
                 assert_eq!(row.phase_updates, if catch_up { 3 * per } else { per });
-                assert_eq!(row.directed_updates, cfg.direction_steps, "the direction term stays on the phase's first updates");
+                assert_eq!(
+                    row.directed_updates, cfg.direction_steps,
+                    "the direction term stays on the phase's first updates"
+                );
                 assert!(row.alpha_loss != 0.0 && row.alpha_loss.is_finite(), "alpha_loss {}", row.alpha_loss);
             } else {
                 assert_eq!((row.phase_updates, row.alpha_loss), (0, 0.0));
@@ -270,7 +306,15 @@ fn a_triggered_phase_runs_the_updates_of_every_generation_since_the_last() {
 
 #[test]
 fn the_presets_catch_up_as_the_paper_says() {
-    for (p, on) in [("aesac", true), ("aesac-l1", true), ("esac-adaptive", true), ("esac", false), ("esac-l2", false), ("sac", false), ("es", false)] {
+    for (p, on) in [
+        ("aesac", true),
+        ("aesac-l1", true),
+        ("esac-adaptive", true),
+        ("esac", false),
+        ("esac-l2", false),
+        ("sac", false),
+        ("es", false),
+    ] {
         assert_eq!(Config::preset(p).unwrap().sac_catch_up, on, "{p}");
         assert!(Config::preset(p).unwrap().shared_episode_seed, "{p}");
     }

@@ -13,10 +13,10 @@
 
 use std::sync::Arc;
 
+use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::Config;
 use aerl_master::runtime::evaluator::{EvalTask, Evaluator, InProcess};
-use aerl_master::algo::trainer::Trainer;
-use aerl_worker::{Mode, EnvId};
+use aerl_worker::{EnvId, Mode};
 
 fn config(preset: &str, seed: u64) -> Config {
     let mut c = Config::preset(preset).unwrap();
@@ -39,9 +39,8 @@ fn mean_return(cfg: &Config, individual: &[f32]) -> f64 {
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").unwrap());
     let mut ev = InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets, 0).unwrap();
     let blob: Arc<[f32]> = Arc::from(individual);
-    let tasks: Vec<EvalTask> = (0..5)
-        .map(|k| EvalTask::unmutated(blob.clone().into(), Mode::Deterministic, 0xe7a1 + k, false))
-        .collect();
+    let tasks: Vec<EvalTask> =
+        (0..5).map(|k| EvalTask::unmutated(blob.clone().into(), Mode::Deterministic, 0xe7a1 + k, false)).collect();
     ev.evaluate(tasks).unwrap().iter().map(|r| r.fitness).sum::<f64>() / 5.0
 }
 
@@ -56,7 +55,10 @@ fn sac_solves_inverted_pendulum() {
             let actor = t.sac().unwrap().actor_blob();
             last = mean_return(&cfg, &actor[..cfg.layout().unwrap().individual_len()]);
             if last >= 950.0 {
-                eprintln!("sac solved InvertedPendulum-v5 after {} updates, {} env steps: mean return {last}", row.sac_updates, row.env_steps);
+                eprintln!(
+                    "sac solved InvertedPendulum-v5 after {} updates, {} env steps: mean return {last}",
+                    row.sac_updates, row.env_steps
+                );
                 return;
             }
         }
@@ -74,7 +76,10 @@ fn aesac_solves_inverted_pendulum() {
         if row.best_fitness >= 950.0 {
             last = mean_return(&cfg, t.last_best());
             if last >= 950.0 {
-                eprintln!("aesac solved InvertedPendulum-v5 at generation {}, {} env steps: mean return {last}", row.generation, row.env_steps);
+                eprintln!(
+                    "aesac solved InvertedPendulum-v5 at generation {}, {} env steps: mean return {last}",
+                    row.generation, row.env_steps
+                );
                 return;
             }
         }

@@ -65,7 +65,14 @@ fn killed_and_resumed_run_equals_an_undisturbed_run() {
     let out = aerl().args(["train", "--config"]).arg(&cfg).arg("--run-dir").arg(&a).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 
-    let mut child = aerl().args(["train", "--config"]).arg(&cfg).arg("--run-dir").arg(&b).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let mut child = aerl()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--run-dir")
+        .arg(&b)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
     let t0 = Instant::now();
     loop {
         let done = std::fs::read_to_string(b.join("metrics.jsonl")).map(|t| t.lines().count()).unwrap_or(0);
@@ -78,7 +85,7 @@ fn killed_and_resumed_run_equals_an_undisturbed_run() {
     child.kill().unwrap(); // SIGKILL: no chance to checkpoint on the way out
     child.wait().unwrap();
     let cut = rows(&b).len();
-    assert!(cut >= N && cut < 2 * N, "the kill came too late to test anything ({cut} rows)");
+    assert!((N..2 * N).contains(&cut), "the kill came too late to test anything ({cut} rows)");
     let out = aerl().arg("resume").arg(&b).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 
@@ -88,7 +95,10 @@ fn killed_and_resumed_run_equals_an_undisturbed_run() {
     for (g, (x, y)) in ra.iter().zip(&rb).enumerate() {
         assert_eq!(x, y, "generation {g} differs after resume");
     }
-    assert!(ra.iter().any(|r| r["sac_updates"].as_u64().unwrap() > 0), "the run never trained SAC, so resume was not tested on it");
+    assert!(
+        ra.iter().any(|r| r["sac_updates"].as_u64().unwrap() > 0),
+        "the run never trained SAC, so resume was not tested on it"
+    );
     std::fs::remove_dir_all(&base).unwrap();
 }
 
@@ -97,7 +107,14 @@ fn damaged_checkpoints_are_refused_and_the_previous_one_offered() {
     let base = scratch("damaged");
     let cfg = config(&base);
     let run = base.join("run");
-    let out = aerl().args(["train", "--config"]).arg(&cfg).arg("--run-dir").arg(&run).args(["--generations", "3"]).output().unwrap();
+    let out = aerl()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--run-dir")
+        .arg(&run)
+        .args(["--generations", "3"])
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let newest = run.join("checkpoint-00000003.ckpt");
     let previous = run.join("checkpoint-00000002.ckpt");
@@ -116,7 +133,10 @@ fn damaged_checkpoints_are_refused_and_the_previous_one_offered() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "a {damage} checkpoint was accepted");
         assert!(err.contains("checkpoint-00000003.ckpt") && err.contains(words), "{damage}: {err}");
-        assert!(err.contains(&format!("--checkpoint {}", previous.display())), "{damage}: the previous checkpoint is not offered: {err}");
+        assert!(
+            err.contains(&format!("--checkpoint {}", previous.display())),
+            "{damage}: the previous checkpoint is not offered: {err}"
+        );
         assert_eq!(snapshot(&run), before, "{damage}: a refused resume changed the run directory");
     }
     // A checkpoint of another configuration is refused too.

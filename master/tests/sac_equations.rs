@@ -37,11 +37,17 @@ fn the_direction_term_and_its_gradient_are_eq7_to_eq12() {
             } else {
                 kappa * diff[i] / norm // Eq. 12
             };
-            assert!((gradient[i] as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3), "{direction:?} [{i}]: {} vs Eq. 11/12's {}", gradient[i], want);
+            assert!(
+                (gradient[i] as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3),
+                "{direction:?} [{i}]: {} vs Eq. 11/12's {}",
+                gradient[i],
+                want
+            );
         }
         // D itself: Eq. 7 / Eq. 8.
         let d = s.direction_term(&s.constant(&best));
-        let want = if direction == Direction::L1 { kappa * diff.iter().map(|d| d.abs()).sum::<f64>() } else { kappa * norm };
+        let want =
+            if direction == Direction::L1 { kappa * diff.iter().map(|d| d.abs()).sum::<f64>() } else { kappa * norm };
         assert!((d - want).abs() < 1e-4 * want, "{direction:?}: D = {d} vs {want}");
     }
     let off = sac(layout, Direction::None, 0.01);
@@ -71,8 +77,18 @@ fn actor_blob_run_by_the_worker_gives_the_tch_actors_actions() {
             policy.act_deterministic(&o, &mut d);
             policy.act_stochastic(&o, &eps[k * act_dim..(k + 1) * act_dim], &mut st);
             for i in 0..act_dim {
-                assert!((d[i] - det[k * act_dim + i]).abs() < 1e-5, "det {k},{i}: {} vs {}", d[i], det[k * act_dim + i]);
-                assert!((st[i] - sto[k * act_dim + i]).abs() < 1e-5, "sto {k},{i}: {} vs {}", st[i], sto[k * act_dim + i]);
+                assert!(
+                    (d[i] - det[k * act_dim + i]).abs() < 1e-5,
+                    "det {k},{i}: {} vs {}",
+                    d[i],
+                    det[k * act_dim + i]
+                );
+                assert!(
+                    (st[i] - sto[k * act_dim + i]).abs() < 1e-5,
+                    "sto {k},{i}: {} vs {}",
+                    st[i],
+                    sto[k * act_dim + i]
+                );
             }
         }
     }

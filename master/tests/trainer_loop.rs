@@ -1,10 +1,10 @@
 //! The generation loop's bookkeeping: composition and accounting in the metrics rows, the
 //! direction term limited to the first `direction_steps` updates of a phase, reproducibility.
 
-use aerl_master::config::Config;
-use aerl_master::runtime::evaluator::InProcess;
 use aerl_master::algo::trainer::Trainer;
+use aerl_master::config::Config;
 use aerl_master::outputs::metrics::Row;
+use aerl_master::runtime::evaluator::InProcess;
 use aerl_worker::EnvId;
 
 fn assets() -> std::path::PathBuf {
@@ -72,7 +72,11 @@ fn rows_account_for_every_step_update_and_individual() {
     let mut updates = 0;
     for row in &r {
         let grew = row.sac_updates - updates;
-        assert!(grew % 10 == 0 && grew == row.phase_updates, "a phase ran {grew} updates, its row says {}", row.phase_updates);
+        assert!(
+            grew % 10 == 0 && grew == row.phase_updates,
+            "a phase ran {grew} updates, its row says {}",
+            row.phase_updates
+        );
         if grew > 0 {
             assert!(row.sac_phase);
             // The direction term is on for the first direction_steps = 4 updates only.
@@ -120,11 +124,22 @@ fn evaluating_the_es_mean_changes_nothing_else() {
         let g = a.generation;
         assert_eq!(a.fitness, b.fitness, "generation {g}: fitness");
         assert_eq!(a.ranks, b.ranks, "generation {g}: ranks");
-        assert_eq!((a.n_rl, a.rl_flag, a.sac_phase), (b.n_rl, b.rl_flag, b.sac_phase), "generation {g}: the adaptive module");
-        assert_eq!((a.sac_updates, a.phase_updates, a.directed_updates), (b.sac_updates, b.phase_updates, b.directed_updates));
-        let losses = |r: &Row| [r.critic_loss, r.actor_loss, r.alpha_loss, r.alpha, r.direction, r.lambda].map(f64::to_bits);
+        assert_eq!(
+            (a.n_rl, a.rl_flag, a.sac_phase),
+            (b.n_rl, b.rl_flag, b.sac_phase),
+            "generation {g}: the adaptive module"
+        );
+        assert_eq!(
+            (a.sac_updates, a.phase_updates, a.directed_updates),
+            (b.sac_updates, b.phase_updates, b.directed_updates)
+        );
+        let losses =
+            |r: &Row| [r.critic_loss, r.actor_loss, r.alpha_loss, r.alpha, r.direction, r.lambda].map(f64::to_bits);
         assert_eq!(losses(a), losses(b), "generation {g}: the SAC phase");
-        assert_eq!([a.replay_exploration, a.replay_rl, a.replay_es, a.replay_cx], [b.replay_exploration, b.replay_rl, b.replay_es, b.replay_cx]);
+        assert_eq!(
+            [a.replay_exploration, a.replay_rl, a.replay_es, a.replay_cx],
+            [b.replay_exploration, b.replay_rl, b.replay_es, b.replay_cx]
+        );
         assert_eq!(a.env_steps - a.eval_steps, b.env_steps - b.eval_steps, "generation {g}: steps besides evaluation");
         assert_eq!(a.mean_return.is_some(), g % 2 == 0);
         assert!(b.mean_return.is_none() && b.eval_steps == 0);

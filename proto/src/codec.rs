@@ -26,7 +26,9 @@ pub fn le_bytes(values: &[f32]) -> std::borrow::Cow<'_, [u8]> {
     if cfg!(target_endian = "little") {
         // SAFETY: `f32` has no padding and every byte pattern is a valid `u8`; the slice covers
         // exactly the values' memory and borrows them.
-        std::borrow::Cow::Borrowed(unsafe { std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), std::mem::size_of_val(values)) })
+        std::borrow::Cow::Borrowed(unsafe {
+            std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), std::mem::size_of_val(values))
+        })
     } else {
         std::borrow::Cow::Owned(values.iter().flat_map(|v| v.to_le_bytes()).collect())
     }
@@ -56,8 +58,11 @@ pub mod f32_bytes {
         }
 
         fn visit_bytes<E: de::Error>(self, bytes: &[u8]) -> Result<Vec<f32>, E> {
-            if bytes.len() % 4 != 0 {
-                return Err(E::custom(format!("{} bytes are not a whole number of f32 values (4 bytes each)", bytes.len())));
+            if !bytes.len().is_multiple_of(4) {
+                return Err(E::custom(format!(
+                    "{} bytes are not a whole number of f32 values (4 bytes each)",
+                    bytes.len()
+                )));
             }
             Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
         }
@@ -98,8 +103,9 @@ pub fn encode_file<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
 
 /// Decodes a whole file's payload (every byte must belong to the value).
 pub fn decode_file<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
-    let (value, used) = bincode::serde::decode_from_slice(bytes, bincode::config::standard().with_limit::<{ 1 << 40 }>())
-        .map_err(|e| CodecError::Malformed(e.to_string()))?;
+    let (value, used) =
+        bincode::serde::decode_from_slice(bytes, bincode::config::standard().with_limit::<{ 1 << 40 }>())
+            .map_err(|e| CodecError::Malformed(e.to_string()))?;
     if used != bytes.len() {
         return Err(CodecError::TrailingBytes { extra: bytes.len() - used });
     }
@@ -140,7 +146,8 @@ mod tests {
         lying.extend_from_slice(&[0xfc, 0xff, 0xff, 0xff, 0x7f]);
         assert!(decode::<Msg>(&lying, 1 << 20).is_err());
         for seed in 0..200u64 {
-            let junk: Vec<u8> = (0..seed % 37).map(|i| (seed.wrapping_mul(31).wrapping_add(i * 17) % 251) as u8).collect();
+            let junk: Vec<u8> =
+                (0..seed % 37).map(|i| (seed.wrapping_mul(31).wrapping_add(i * 17) % 251) as u8).collect();
             let _ = decode::<Msg>(&junk, 1 << 20); // must return, never panic
         }
     }

@@ -6,20 +6,45 @@
 //! machines: the Gaussian noise of mutations, and the `tanh`/`exp` of the policy's action.
 //! Accuracy is within a few ulps of the correctly rounded value over the whole domain.
 
-const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-01; // high bits of ln 2 (exact product with small ints)
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10; // ln 2 - LN2_HI
-const INV_LN2: f64 = 1.442_695_040_888_963_387_00;
+const LN2_HI: f64 = 6.931_471_803_691_238e-1; // high bits of ln 2 (exact product with small ints)
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10; // ln 2 - LN2_HI
+const INV_LN2: f64 = std::f64::consts::LOG2_E;
 
 /// `1 / (2k + 1)` for k = 0..12, the coefficients of the atanh series.
 const ATANH_COEF: [f64; 12] = [
-    1.0, 1.0 / 3.0, 1.0 / 5.0, 1.0 / 7.0, 1.0 / 9.0, 1.0 / 11.0, 1.0 / 13.0, 1.0 / 15.0, 1.0 / 17.0, 1.0 / 19.0, 1.0 / 21.0,
+    1.0,
+    1.0 / 3.0,
+    1.0 / 5.0,
+    1.0 / 7.0,
+    1.0 / 9.0,
+    1.0 / 11.0,
+    1.0 / 13.0,
+    1.0 / 15.0,
+    1.0 / 17.0,
+    1.0 / 19.0,
+    1.0 / 21.0,
     1.0 / 23.0,
 ];
 
 /// `1 / n` for n = 1..=17, the Taylor coefficients' ratios of `exp`.
 const INV_N: [f64; 17] = [
-    1.0, 1.0 / 2.0, 1.0 / 3.0, 1.0 / 4.0, 1.0 / 5.0, 1.0 / 6.0, 1.0 / 7.0, 1.0 / 8.0, 1.0 / 9.0, 1.0 / 10.0, 1.0 / 11.0,
-    1.0 / 12.0, 1.0 / 13.0, 1.0 / 14.0, 1.0 / 15.0, 1.0 / 16.0, 1.0 / 17.0,
+    1.0,
+    1.0 / 2.0,
+    1.0 / 3.0,
+    1.0 / 4.0,
+    1.0 / 5.0,
+    1.0 / 6.0,
+    1.0 / 7.0,
+    1.0 / 8.0,
+    1.0 / 9.0,
+    1.0 / 10.0,
+    1.0 / 11.0,
+    1.0 / 12.0,
+    1.0 / 13.0,
+    1.0 / 14.0,
+    1.0 / 15.0,
+    1.0 / 16.0,
+    1.0 / 17.0,
 ];
 
 /// Natural logarithm. `ln(0) = -inf`, negative or NaN input gives NaN.

@@ -36,7 +36,7 @@ pub struct Linear {
 
 impl Linear {
     /// Number of parameters, weights and bias.
-    pub const fn len(&self) -> usize {
+    pub const fn param_count(&self) -> usize {
         self.outputs * (self.inputs + 1)
     }
     /// Offset of `bias[0]`.
@@ -45,7 +45,7 @@ impl Linear {
     }
     /// Offset one past the last parameter.
     pub const fn end(&self) -> usize {
-        self.offset + self.len()
+        self.offset + self.param_count()
     }
     /// Row `o` of the weight matrix within `params`.
     pub fn weight_row<'a>(&self, params: &'a [f32], o: usize) -> &'a [f32] {
@@ -134,8 +134,8 @@ mod tests {
     #[test]
     fn halfcheetah_sizes_are_pytorch_sizes() {
         let l = PolicyLayout::paper(17, 6);
-        assert_eq!(l.fc1().len(), 17 * 256 + 256);
-        assert_eq!(l.fc2().len(), 256 * 256 + 256);
+        assert_eq!(l.fc1().param_count(), 17 * 256 + 256);
+        assert_eq!(l.fc2().param_count(), 256 * 256 + 256);
         assert_eq!(l.individual_len(), 17 * 256 + 256 + 256 * 256 + 256 + 256 * 6 + 6);
         assert_eq!(l.actor_len(), l.individual_len() + 256 * 6 + 6);
     }

@@ -297,7 +297,11 @@ mod tests {
             env: "Hopper-v5".into(),
             env_set: 1,
             layout: PolicyLayout { obs_dim: 3, act_dim: 2, hidden: [4, 4] },
-            base: Recipe::crossover(Recipe::blob(BlobId::of(&[1.0, 2.0])).mutated(3, 0.02), Recipe::blob(BlobId::of(&[3.0])), 4),
+            base: Recipe::crossover(
+                Recipe::blob(BlobId::of(&[1.0, 2.0])).mutated(3, 0.02),
+                Recipe::blob(BlobId::of(&[3.0])),
+                4,
+            ),
             noise_seed: 5,
             sign: -1.0,
             lambda: 0.01,
@@ -332,7 +336,9 @@ mod tests {
         assert!(matches!(decode::<TaskSpec>(&bytes, MAX_TASK_BYTES, Some("run-b")), Err(WireError::OtherRun { .. })));
         assert!(matches!(decode::<TaskSpec>(&bytes, 10, None), Err(WireError::Codec(CodecError::TooLarge { .. }))));
         let other = codec::encode(&(PROTOCOL_VERSION + 1, "run-a", &s)).unwrap();
-        assert!(matches!(decode::<TaskSpec>(&other, MAX_TASK_BYTES, None), Err(WireError::Version { got }) if got == PROTOCOL_VERSION + 1));
+        assert!(
+            matches!(decode::<TaskSpec>(&other, MAX_TASK_BYTES, None), Err(WireError::Version { got }) if got == PROTOCOL_VERSION + 1)
+        );
         // A task is not a result.
         assert!(decode::<TaskResult>(&bytes, MAX_TASK_BYTES, None).is_err());
         for n in 0..bytes.len() {
@@ -366,7 +372,10 @@ mod tests {
         assert!(bytes.len() < 4 * blob.values.len() + 64, "{} bytes for {} values", bytes.len(), blob.values.len());
         let (_, back): (String, Blob) = decode(&bytes, MAX_BLOB_BYTES, Some("run-a")).unwrap();
         assert_eq!(back.id, blob.id);
-        assert_eq!(back.values.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), blob.values.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(
+            back.values.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            blob.values.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
         assert_eq!(BlobId::of(&back.values), blob.id);
         for n in [0, 1, 17, bytes.len() / 2, bytes.len() - 1] {
             assert!(decode::<Blob>(&bytes[..n], MAX_BLOB_BYTES, None).is_err(), "prefix of {n} bytes accepted");
@@ -399,7 +408,8 @@ mod tests {
         assert!(done(9, Some(transitions(10))).check(&spec(true)).is_err());
         let nan = Outcome::Done { fitness: f64::NAN, steps: 10, terminated: false, transitions: None, seconds: 0.1 };
         assert!(nan.check(&spec(false)).is_err());
-        let inf = Outcome::Done { fitness: f64::INFINITY, steps: 10, terminated: false, transitions: None, seconds: 0.1 };
+        let inf =
+            Outcome::Done { fitness: f64::INFINITY, steps: 10, terminated: false, transitions: None, seconds: 0.1 };
         assert!(inf.check(&spec(false)).is_err());
         let mut t = transitions(10);
         t.next_obs[4] = f32::NAN;

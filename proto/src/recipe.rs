@@ -134,7 +134,10 @@ impl<B: AsRef<[f32]>> Recipe<B> {
         let n = layout.individual_len();
         let individual = |v: &[f32], what: &str| {
             if v.len() < n {
-                return Err(RecipeError(format!("{what} holds {} values, an individual of {layout:?} has {n}", v.len())));
+                return Err(RecipeError(format!(
+                    "{what} holds {} values, an individual of {layout:?} has {n}",
+                    v.len()
+                )));
             }
             Ok(())
         };
@@ -229,7 +232,9 @@ mod tests {
         assert!(err(&two).contains("leave 2 vectors"));
         assert!(err(&Recipe::blob(&full[..]).mutated(1, f32::NAN)).contains("mutates by NaN"));
         assert!(err(&Recipe::blob(&short[..]).mutated(1, 0.1)).contains("an individual"));
-        assert!(err(&Recipe::crossover(Recipe::blob(&full[..]), Recipe::blob(&short[..]), 3)).contains("crossover's mean"));
+        assert!(
+            err(&Recipe::crossover(Recipe::blob(&full[..]), Recipe::blob(&short[..]), 3)).contains("crossover's mean")
+        );
         let mut long = Recipe::blob(&full[..]);
         for s in 0..MAX_RECIPE_STEPS as u64 {
             long = long.mutated(s, 0.1);

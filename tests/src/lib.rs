@@ -67,7 +67,11 @@ pub fn close(a: f64, b: f64, rel: f64, abs: f64) -> bool {
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap();
     let path = exe.parent().and_then(|deps| deps.parent()).unwrap().join(name);
-    assert!(path.is_file(), "{} is not built: run the tests with `cargo test --workspace` (scripts/test.sh does)", path.display());
+    assert!(
+        path.is_file(),
+        "{} is not built: run the tests with `cargo test --workspace` (scripts/test.sh does)",
+        path.display()
+    );
     path
 }
 

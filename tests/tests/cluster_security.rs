@@ -45,7 +45,9 @@ fn listen(s: &Session, key: &str) -> (zenoh::pubsub::Subscriber<()>, Arc<Mutex<V
     let g = got.clone();
     let sub = s
         .declare_subscriber(key)
-        .callback(move |sample| g.lock().unwrap().push(String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned()))
+        .callback(move |sample| {
+            g.lock().unwrap().push(String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned())
+        })
         .wait()
         .unwrap();
     (sub, got)
@@ -58,14 +60,20 @@ fn tls_refuses_strangers_and_access_control_separates_learner_and_workers() {
     make_certs(&certs);
     make_certs(&dir.join("rogue"));
     let port = free_port();
-    let learner = open(&deploy_config("learner.json5", &certs, port, |t| t)).expect("the learner's TLS router does not start");
+    let learner =
+        open(&deploy_config("learner.json5", &certs, port, |t| t)).expect("the learner's TLS router does not start");
     let worker_cfg = deploy_config("worker.json5", &certs, port, impatient);
     let w1 = open(&worker_cfg).expect("a worker with the cluster's certificate cannot connect");
     let w2 = open(&worker_cfg).unwrap();
 
     // Strangers: no client certificate, a certificate of another CA, plain TCP.
     let no_cert = deploy_config("worker.json5", &certs, port, |t| {
-        impatient(t.lines().filter(|l| !l.contains("connect_private_key") && !l.contains("connect_certificate")).collect::<Vec<_>>().join("\n"))
+        impatient(
+            t.lines()
+                .filter(|l| !l.contains("connect_private_key") && !l.contains("connect_certificate"))
+                .collect::<Vec<_>>()
+                .join("\n"),
+        )
     });
     assert!(open(&no_cert).is_err(), "a client without a certificate connected");
     let rogue = deploy_config("worker.json5", &certs, port, |t| {
@@ -82,7 +90,10 @@ fn tls_refuses_strangers_and_access_control_separates_learner_and_workers() {
     std::thread::sleep(Duration::from_millis(500));
     w2.put("aerl/r1/task/w1", "forged by w2").wait().unwrap();
     learner.put("aerl/r1/task/w1", "from the learner").wait().unwrap();
-    assert!(wait_for(Duration::from_secs(5), || !tasks.lock().unwrap().is_empty()), "the learner's task did not reach the worker");
+    assert!(
+        wait_for(Duration::from_secs(5), || !tasks.lock().unwrap().is_empty()),
+        "the learner's task did not reach the worker"
+    );
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(*tasks.lock().unwrap(), ["from the learner"], "a worker published a task");
 
@@ -91,7 +102,10 @@ fn tls_refuses_strangers_and_access_control_separates_learner_and_workers() {
     let (_s, at_w1) = listen(&w1, "aerl/r1/result/*");
     std::thread::sleep(Duration::from_millis(500));
     w2.put("aerl/r1/result/w2", "result of w2").wait().unwrap();
-    assert!(wait_for(Duration::from_secs(5), || !at_learner.lock().unwrap().is_empty()), "a worker's result did not reach the learner");
+    assert!(
+        wait_for(Duration::from_secs(5), || !at_learner.lock().unwrap().is_empty()),
+        "a worker's result did not reach the learner"
+    );
     std::thread::sleep(Duration::from_millis(500));
     assert!(at_w1.lock().unwrap().is_empty(), "a worker read another worker's result");
 
@@ -152,7 +166,9 @@ fn learner_and_worker_train_under_tls_and_access_control() {
             .stdout(Stdio::null()),
     );
     let wlog = std::fs::File::create(dir.join("worker.log")).unwrap();
-    let mut worker = aerl_tests::Process::spawn(Command::new(bin("aerl-worker")).args(["--slots", "2", "--zenoh-config"]).arg(&worker_cfg).stderr(wlog));
+    let mut worker = aerl_tests::Process::spawn(
+        Command::new(bin("aerl-worker")).args(["--slots", "2", "--zenoh-config"]).arg(&worker_cfg).stderr(wlog),
+    );
     let done = wait_for(Duration::from_secs(120), || learner.try_wait().unwrap().is_some());
     aerl_tests::signal(worker.id(), libc::SIGTERM);
     let _ = worker.wait();
@@ -160,7 +176,8 @@ fn learner_and_worker_train_under_tls_and_access_control() {
         let _ = learner.kill();
     }
     let ok = learner.wait().unwrap().success();
-    let said = std::fs::read_to_string(dir.join("learner.log")).unwrap() + &std::fs::read_to_string(dir.join("worker.log")).unwrap();
+    let said = std::fs::read_to_string(dir.join("learner.log")).unwrap()
+        + &std::fs::read_to_string(dir.join("worker.log")).unwrap();
     assert!(done && ok, "the run under TLS and access control failed:\n{said}");
     let rows = metrics(&run);
     assert_eq!(rows.len(), 3);

@@ -61,7 +61,10 @@ fn setup() {
         assert!(out.status.success(), "deploy/build-images.sh failed:\n{}", String::from_utf8_lossy(&out.stderr));
         Some(tool)
     });
-    assert!(tool.is_some(), "no Docker daemon or compose tool here: these tests need both (scripts/test.sh skips them where none runs)");
+    assert!(
+        tool.is_some(),
+        "no Docker daemon or compose tool here: these tests need both (scripts/test.sh skips them where none runs)"
+    );
 }
 
 /// The image tag the tests build and use (never a user's `latest`).
@@ -79,9 +82,17 @@ fn reference() -> &'static Vec<Map<String, Value>> {
         let dir = scratch("compose-reference");
         std::fs::write(dir.join("small.toml"), CONFIG).unwrap();
         let cfg = aerl_master::config::Config::from_file(&dir.join("small.toml")).unwrap();
-        let ev = aerl_master::runtime::evaluator::InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 2).unwrap();
+        let ev =
+            aerl_master::runtime::evaluator::InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 2)
+                .unwrap();
         let run = dir.join("run");
-        let mut t = aerl_master::algo::trainer::Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&run)).unwrap();
+        let mut t = aerl_master::algo::trainer::Trainer::new(
+            cfg,
+            aerl_master::learner::prepare("cpu").unwrap(),
+            ev,
+            Some(&run),
+        )
+        .unwrap();
         assert!(t.run(|_| {}).unwrap());
         algorithm_rows(&run)
     })
@@ -142,7 +153,12 @@ impl Project {
     /// `compose args`, which must succeed.
     fn ok(&self, args: &[&str]) -> String {
         let out = self.compose(args);
-        assert!(out.status.success(), "compose {args:?} failed:\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "compose {args:?} failed:\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
         String::from_utf8_lossy(&out.stdout).into_owned()
     }
 
@@ -158,7 +174,17 @@ impl Project {
     fn containers(&self, service: &str) -> Vec<String> {
         let project = format!("label=com.docker.compose.project={}", self.name);
         let service = format!("label=com.docker.compose.service={service}");
-        let out = docker(&["ps", "-a", "-q", "--filter", &project, "--filter", &service, "--filter", "label=com.docker.compose.oneoff=False"]);
+        let out = docker(&[
+            "ps",
+            "-a",
+            "-q",
+            "--filter",
+            &project,
+            "--filter",
+            &service,
+            "--filter",
+            "label=com.docker.compose.oneoff=False",
+        ]);
         out.lines().map(str::to_string).filter(|l| !l.is_empty()).collect()
     }
 
@@ -179,7 +205,11 @@ impl Project {
 
     /// Waits until the run has `n` rows, then `after` more.
     fn wait_rows(&self, n: usize, after: Duration) {
-        assert!(wait_for(Duration::from_secs(180), || self.rows() >= n), "the run did not reach {n} generations:\n{}", tail(&self.logs("learner")));
+        assert!(
+            wait_for(Duration::from_secs(180), || self.rows() >= n),
+            "the run did not reach {n} generations:\n{}",
+            tail(&self.logs("learner"))
+        );
         std::thread::sleep(after);
     }
 
@@ -341,7 +371,10 @@ fn compose_stop_checkpoints_and_the_run_continues() {
     let stopped_at = p.rows();
     assert!(stopped_at < 10, "the run ended before the stop");
     let newest = aerl_master::outputs::checkpoint::list(&p.run_dir());
-    assert!(newest[0].ends_with(aerl_master::outputs::checkpoint::file_name(stopped_at as u64)), "{newest:?} after {stopped_at} rows");
+    assert!(
+        newest[0].ends_with(aerl_master::outputs::checkpoint::file_name(stopped_at as u64)),
+        "{newest:?} after {stopped_at} rows"
+    );
     p.ok(&["up", "-d", "--no-deps", "--scale", "worker=2", "worker"]);
     let out = p.compose(&["run", "--rm", "--use-aliases", "learner", "resume", "/runs/run"]);
     assert!(out.status.success(), "resume failed:\n{}", tail(&String::from_utf8_lossy(&out.stderr)));
@@ -354,7 +387,8 @@ fn the_tls_variant_trains_and_refuses_a_worker_of_another_ca() {
     setup();
     let tls_worker = "\"--zenoh-config\", \"deploy/zenoh/worker.json5\", \"--connect\", \"tls/learner:7447\", \"--slots\", \"1\", \"--step-sleep-us\", \"1000\"";
     let make = |dir: &Path| {
-        let out = Command::new("bash").arg(repo().join("deploy/make-certs.sh")).arg(dir).arg("learner").output().unwrap();
+        let out =
+            Command::new("bash").arg(repo().join("deploy/make-certs.sh")).arg(dir).arg("learner").output().unwrap();
         assert!(out.status.success(), "make-certs.sh: {}", String::from_utf8_lossy(&out.stderr));
     };
     // A worker with a whole certificate set of another cluster's CA.
@@ -375,12 +409,18 @@ fn the_tls_variant_trains_and_refuses_a_worker_of_another_ca() {
     assert!(workers_per_row(&p).iter().all(|&w| w == 2), "the rogue worker took part: {:?}", workers_per_row(&p));
     let learner = p.logs("learner");
     assert!(
-        ["DecryptError", "BadSignature", "UnknownIssuer", "invalid peer certificate"].iter().any(|m| learner.contains(m)),
+        ["DecryptError", "BadSignature", "UnknownIssuer", "invalid peer certificate"]
+            .iter()
+            .any(|m| learner.contains(m)),
         "the learner did not log the refused certificate:\n{}",
         tail(&learner)
     );
     let rogue = container_logs(&p.containers("rogue")[0]);
-    assert!(rogue.contains("no answer from the router after"), "the rogue worker did not log that it is refused:\n{}", tail(&rogue));
+    assert!(
+        rogue.contains("no answer from the router after"),
+        "the rogue worker did not log that it is refused:\n{}",
+        tail(&rogue)
+    );
     assert!(!rogue.contains("connected to the router"), "{}", tail(&rogue));
 }
 
@@ -390,7 +430,19 @@ fn a_worker_container_limited_to_one_cpu_takes_one_slot() {
     setup();
     // It waits for a router that never answers; it says its slots while it connects.
     let name = format!("aerlt{}-cpus", std::process::id());
-    docker(&["run", "-d", "--network", "none", "--name", &name, "--cpus", "1", &format!("aerl-worker:{TAG}"), "--connect", "tcp/127.0.0.1:1"]);
+    docker(&[
+        "run",
+        "-d",
+        "--network",
+        "none",
+        "--name",
+        &name,
+        "--cpus",
+        "1",
+        &format!("aerl-worker:{TAG}"),
+        "--connect",
+        "tcp/127.0.0.1:1",
+    ]);
     let said = wait_for(Duration::from_secs(20), || container_logs(&name).contains("slots="));
     let text = container_logs(&name);
     let _ = Command::new("docker").args(["rm", "-f", &name]).output();

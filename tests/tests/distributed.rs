@@ -50,7 +50,15 @@ fn config(dir: &Path, preset: &str, env: &str, generations: u64, extra: &str) ->
 fn learner(cfg: &Path, run_dir: &Path, args: &[&str]) -> Process {
     let log = std::fs::File::create(run_dir.with_extension("log")).unwrap();
     Process::spawn(
-        Command::new(bin("aerl")).arg("train").arg("--config").arg(cfg).arg("--run-dir").arg(run_dir).args(args).stdout(Stdio::null()).stderr(log),
+        Command::new(bin("aerl"))
+            .arg("train")
+            .arg("--config")
+            .arg(cfg)
+            .arg("--run-dir")
+            .arg(run_dir)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(log),
     )
 }
 
@@ -59,7 +67,14 @@ fn worker(port: u16, sleep_us: u64, log: &Path) -> Process {
     let log = std::fs::File::create(log).unwrap();
     Process::spawn(
         Command::new(bin("aerl-worker"))
-            .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--slots", "1", "--step-sleep-us", &sleep_us.to_string()])
+            .args([
+                "--connect",
+                &format!("tcp/127.0.0.1:{port}"),
+                "--slots",
+                "1",
+                "--step-sleep-us",
+                &sleep_us.to_string(),
+            ])
             .stdout(Stdio::null())
             .stderr(log),
     )
@@ -89,7 +104,13 @@ fn learner_and_one_worker_train_aesac_and_improve() {
     // The learning smoke test's network (64 wide) and warm-up (1,000 steps); InvertedPendulum's
     // best individual goes from ~10 to ~90 within 16 generations here (~30 s on 2 cores).
     let dir = scratch("two-process");
-    let cfg = config(&dir, "aesac", "InvertedPendulum-v5", 16, "hidden = 64\nstart_steps = 1000\nsac_updates_per_phase = 1000\nbatch_size = 256\ndirection_steps = 100\n");
+    let cfg = config(
+        &dir,
+        "aesac",
+        "InvertedPendulum-v5",
+        16,
+        "hidden = 64\nstart_steps = 1000\nsac_updates_per_phase = 1000\nbatch_size = 256\ndirection_steps = 100\n",
+    );
     let run = run_local(&dir, &cfg, "run", 1);
     let rows = metrics(&run);
     assert_eq!(rows.len(), 16);
@@ -98,7 +119,10 @@ fn learner_and_one_worker_train_aesac_and_improve() {
     let last: f64 = rows[13..].iter().map(best).sum::<f64>() / 3.0;
     assert!(rows.iter().all(|r| r["workers"] == 1), "the run did not see exactly one worker slot");
     assert!(rows.last().unwrap()["sac_updates"].as_u64().unwrap() > 0, "SAC never trained");
-    assert!(last > 2.0 * first && last > 40.0, "no improvement: best {first} in generation 0, {last} over the last three");
+    assert!(
+        last > 2.0 * first && last > 40.0,
+        "no improvement: best {first} in generation 0, {last} over the last three"
+    );
 }
 
 #[test]
@@ -106,7 +130,9 @@ fn one_and_three_workers_give_the_same_run_as_in_process() {
     let dir = scratch("reproducible");
     // aesac with the paper's network and batch on HalfCheetah: the update's big products, its
     // two lanes and the workers' rollouts all share the machine's cores.
-    for (preset, env, extra) in [("es", "Hopper-v5", ""), ("aesac", "HalfCheetah-v5", "hidden = 256\nbatch_size = 256\n")] {
+    for (preset, env, extra) in
+        [("es", "Hopper-v5", ""), ("aesac", "HalfCheetah-v5", "hidden = 256\nbatch_size = 256\n")]
+    {
         let cfg = config(&dir, preset, env, 5, extra);
         let one = run_local(&dir, &cfg, &format!("{preset}-1"), 1);
         let three = run_local(&dir, &cfg, &format!("{preset}-3"), 3);
@@ -116,9 +142,17 @@ fn one_and_three_workers_give_the_same_run_as_in_process() {
         assert!(metrics(&three).iter().all(|r| r["workers"] == 3));
         // The same as the in-process evaluator, through the library.
         let c = aerl_master::config::Config::from_file(&cfg).unwrap();
-        let ev = aerl_master::runtime::evaluator::InProcess::new(c.env_id().unwrap(), c.layout().unwrap(), &assets(), 2).unwrap();
+        let ev =
+            aerl_master::runtime::evaluator::InProcess::new(c.env_id().unwrap(), c.layout().unwrap(), &assets(), 2)
+                .unwrap();
         let local = dir.join(format!("{preset}-inprocess"));
-        let mut t = aerl_master::algo::trainer::Trainer::new(c, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&local)).unwrap();
+        let mut t = aerl_master::algo::trainer::Trainer::new(
+            c,
+            aerl_master::learner::prepare("cpu").unwrap(),
+            ev,
+            Some(&local),
+        )
+        .unwrap();
         assert!(t.run(|_| {}).unwrap());
         assert_eq!(algorithm_rows(&local), a, "{preset}: Zenoh workers and the in-process evaluator differ");
     }
@@ -155,7 +189,10 @@ fn killed_and_joining_workers_and_no_workers_leave_the_run_unchanged() {
     finish(child, &log, Duration::from_secs(240));
     for w in [&mut b, &mut c] {
         signal(w.id(), libc::SIGTERM);
-        assert!(wait_for(Duration::from_secs(10), || w.try_wait().unwrap().is_some()), "a worker did not stop on SIGTERM");
+        assert!(
+            wait_for(Duration::from_secs(10), || w.try_wait().unwrap().is_some()),
+            "a worker did not stop on SIGTERM"
+        );
         assert!(w.wait().unwrap().success(), "a worker exited badly on SIGTERM");
     }
     assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "faults changed the run");
@@ -229,7 +266,10 @@ fn bad_messages_from_another_client_change_nothing() {
             put(&task_key, messages::encode(&run_id, &foreign).unwrap());
         }
         // Another protocol version; another run; an unknown task; a finished task; oversized.
-        put(&result_key, aerl_proto::codec::encode(&(aerl_proto::PROTOCOL_VERSION + 1, &run_id, &done(0, 1.0, None))).unwrap());
+        put(
+            &result_key,
+            aerl_proto::codec::encode(&(aerl_proto::PROTOCOL_VERSION + 1, &run_id, &done(0, 1.0, None))).unwrap(),
+        );
         put(&result_key, messages::encode("rother", &done(tasks[0].2.id, 1e9, None)).unwrap());
         put(&result_key, messages::encode(&run_id, &done(u64::MAX / 2, 1e9, None)).unwrap());
         if !metrics(&run).is_empty() {
@@ -263,7 +303,14 @@ fn bad_messages_from_another_client_change_nothing() {
     let _ = w.wait();
     assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "injected messages changed the run");
     let last = metrics(&run).pop().unwrap();
-    for counter in ["rejected_malformed", "rejected_oversized", "rejected_version", "rejected_run", "rejected_unknown_task", "rejected_invalid"] {
+    for counter in [
+        "rejected_malformed",
+        "rejected_oversized",
+        "rejected_version",
+        "rejected_run",
+        "rejected_unknown_task",
+        "rejected_invalid",
+    ] {
         assert!(last[counter].as_u64().unwrap() >= 1, "{counter} was never counted: {last:?}");
     }
     assert!(last["duplicates"].as_u64().unwrap() >= 1, "a result for a finished task was not ignored as such");
@@ -271,8 +318,14 @@ fn bad_messages_from_another_client_change_nothing() {
     assert!(said.contains("rejected"), "no log line for the rejected messages");
     let worker_said = std::fs::read_to_string(dir.join("worker.log")).unwrap();
     assert!(worker_said.contains("dropping a bad task message"), "the worker did not log the bad task:\n{worker_said}");
-    assert!(worker_said.contains("refusing a task: protocol version"), "the worker did not refuse another version:\n{worker_said}");
-    assert!(worker_said.contains("refusing task: environment set"), "the worker did not refuse another environment set:\n{worker_said}");
+    assert!(
+        worker_said.contains("refusing a task: protocol version"),
+        "the worker did not refuse another version:\n{worker_said}"
+    );
+    assert!(
+        worker_said.contains("refusing task: environment set"),
+        "the worker did not refuse another environment set:\n{worker_said}"
+    );
 }
 
 #[test]
@@ -286,7 +339,7 @@ fn a_stalled_worker_times_out_and_its_task_is_reissued() {
     let child = learner(&cfg, &run, &["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}")]);
     let mut a = worker(port, 3000, &dir.join("a.log"));
     let mut b = worker(port, 3000, &dir.join("b.log"));
-    assert!(wait_for(Duration::from_secs(60), || metrics(&run).len() >= 1), "no progress");
+    assert!(wait_for(Duration::from_secs(60), || !metrics(&run).is_empty()), "no progress");
     // SIGSTOP: the worker keeps its connection and its token, and answers nothing.
     signal(a.id(), libc::SIGSTOP);
     finish(child, &log, Duration::from_secs(240));

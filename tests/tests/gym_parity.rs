@@ -29,7 +29,11 @@ fn actions(env: &Env, seed: u64, n: usize) -> Vec<Vec<f32>> {
         .map(|t| {
             for (i, ai) in a.iter_mut().enumerate() {
                 let (l, h) = (lo[i] as f64, hi[i] as f64);
-                *ai = if t % 50 < 10 { rng.uniform_in(l, h) } else { (*ai + 0.2 * (h - l) * (rng.uniform() - 0.5)).clamp(l, h) };
+                *ai = if t % 50 < 10 {
+                    rng.uniform_in(l, h)
+                } else {
+                    (*ai + 0.2 * (h - l) * (rng.uniform() - 0.5)).clamp(l, h)
+                };
             }
             a.iter().map(|&v| v as f32).collect()
         })
@@ -96,7 +100,12 @@ fn every_task_matches_gymnasium_step_for_step() {
         }
         eprintln!("{task}: {steps} steps identical to Gymnasium, {terminations} terminated");
     }
-    assert!(failures.is_empty(), "{} mismatches, first ones:\n{}", failures.len(), failures[..failures.len().min(20)].join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} mismatches, first ones:\n{}",
+        failures.len(),
+        failures[..failures.len().min(20)].join("\n")
+    );
 }
 
 /// States on, just inside and just outside every healthy bound (one ulp away), judged by
@@ -122,7 +131,11 @@ fn healthy_bounds_match_gymnasium_to_the_ulp() {
         for &(i, b) in edges {
             for x in [b, up(b), down(b)] {
                 let (mut q, mut v) = (q0.clone(), v0.clone());
-                if i < q.len() { q[i] = x } else { v[i - q.len()] = x }
+                if i < q.len() {
+                    q[i] = x
+                } else {
+                    v[i - q.len()] = x
+                }
                 states.push((q, v));
             }
         }
@@ -131,7 +144,13 @@ fn healthy_bounds_match_gymnasium_to_the_ulp() {
         for (k, (q, v)) in states.iter().enumerate() {
             env.reset_to(q, v).unwrap();
             let want = theirs[k].as_bool().unwrap();
-            assert_eq!(env.is_healthy(), want, "{task}: state {k} (edge {:?}) healthy = {}, Gymnasium says {want}", edges[k / 3], env.is_healthy());
+            assert_eq!(
+                env.is_healthy(),
+                want,
+                "{task}: state {k} (edge {:?}) healthy = {}, Gymnasium says {want}",
+                edges[k / 3],
+                env.is_healthy()
+            );
             flips += !want as usize;
         }
         if !matches!(task, EnvId::HalfCheetah | EnvId::Swimmer) {
@@ -190,8 +209,14 @@ fn reset_noise_has_gymnasiums_distribution() {
                 let b: Vec<f64> = theirs.iter().map(|s| s[k]).collect();
                 let d = ks(a.clone(), b.clone());
                 assert!(d < crit, "{task} {name}[{k}]: KS distance {d:.4} to Gymnasium's resets exceeds {crit:.4}");
-                let spread = |x: &[f64]| x.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - x.iter().cloned().fold(f64::INFINITY, f64::min);
-                assert!(spread(&a) <= spread(&b) * 1.5 + 1e-12 && spread(&a) >= spread(&b) / 1.5, "{task} {name}[{k}] spread");
+                let spread = |x: &[f64]| {
+                    x.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+                        - x.iter().cloned().fold(f64::INFINITY, f64::min)
+                };
+                assert!(
+                    spread(&a) <= spread(&b) * 1.5 + 1e-12 && spread(&a) >= spread(&b) / 1.5,
+                    "{task} {name}[{k}] spread"
+                );
                 assert!(spread(&a) > 0.5 * scale, "{task} {name}[{k}]: no reset noise");
             }
         }

@@ -7,7 +7,8 @@ use std::process::Command;
 
 #[test]
 fn both_overlays_render_validate_and_hold_what_the_deployment_needs() {
-    let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON is not set: run the tests through scripts/test.sh");
+    let python =
+        std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON is not set: run the tests through scripts/test.sh");
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("python/k8s_check.py");
     let out = Command::new(python).arg(&script).output().unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));

@@ -28,8 +28,27 @@ fn tensorboard_and_csv_hold_the_jsonl_values_also_after_resume() {
     let run = dir.join("run");
     let run_s = run.to_str().unwrap();
     aerl(
-        &["train", "--preset", "aesac", "--env", "Hopper-v5", "--generations", "5", "--set", "hidden=16", "--set", "start_steps=200",
-          "--set", "batch_size=32", "--set", "sac_updates_per_phase=10", "--set", "checkpoint_every=2", "--run-dir", run_s],
+        &[
+            "train",
+            "--preset",
+            "aesac",
+            "--env",
+            "Hopper-v5",
+            "--generations",
+            "5",
+            "--set",
+            "hidden=16",
+            "--set",
+            "start_steps=200",
+            "--set",
+            "batch_size=32",
+            "--set",
+            "sac_updates_per_phase=10",
+            "--set",
+            "checkpoint_every=2",
+            "--run-dir",
+            run_s,
+        ],
         &dir,
     );
     // Resume from generation 4 (the newest checkpoints are 4 and 5): row 4 is recomputed and
@@ -39,7 +58,8 @@ fn tensorboard_and_csv_hold_the_jsonl_values_also_after_resume() {
     assert_eq!(rows.len(), 5);
 
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/read_tensorboard.py");
-    let tb: Value = serde_json::from_str(&python(script.to_str().unwrap(), &[run.join("tensorboard").to_str().unwrap()])).unwrap();
+    let tb: Value =
+        serde_json::from_str(&python(script.to_str().unwrap(), &[run.join("tensorboard").to_str().unwrap()])).unwrap();
     for (tag, key) in aerl_master::outputs::metrics::TENSORBOARD_TAGS {
         let points = tb[tag].as_array().unwrap_or_else(|| panic!("TensorBoard has no {tag}: {tb}"));
         // One point per generation that has the value (the ES mean's return is null between its
@@ -75,7 +95,18 @@ fn tensorboard_and_csv_hold_the_jsonl_values_also_after_resume() {
             assert_eq!(cell.parse::<f64>().unwrap(), want, "metrics.csv column {k}");
         }
     }
-    for k in ["generation", "env_steps", "best_fitness", "n_rl", "rl_flag", "lambda", "alpha", "wall_time_s", "mean_return", "replay_rl"] {
+    for k in [
+        "generation",
+        "env_steps",
+        "best_fitness",
+        "n_rl",
+        "rl_flag",
+        "lambda",
+        "alpha",
+        "wall_time_s",
+        "mean_return",
+        "replay_rl",
+    ] {
         assert!(header.contains(&k), "metrics.csv lacks {k}");
     }
 
@@ -105,8 +136,14 @@ print("ok")
     assert_eq!(python(script.to_str().unwrap(), &args).trim(), "ok");
 }
 
-/// A fake run directory with known final rows.
-fn fake_run(root: &Path, preset: &str, env: &str, seed: u64, final_return: f64, wall: f64, steps: u64, updates: u64) {
+/// A fake run directory whose last row holds `(return, wall time, env steps, SAC updates)`.
+fn fake_run(
+    root: &Path,
+    preset: &str,
+    env: &str,
+    seed: u64,
+    (final_return, wall, steps, updates): (f64, f64, u64, u64),
+) {
     let dir = root.join(format!("{preset}-{env}-s{seed}"));
     std::fs::create_dir_all(&dir).unwrap();
     let mut cfg = aerl_master::config::Config::preset(preset).unwrap();
@@ -138,14 +175,19 @@ fn fake_eval(root: &Path, cell: &str, generations: u64, policies: &[(&str, [f64;
 fn report_gives_the_papers_tables_of_known_runs() {
     let dir = scratch("report");
     let grid = dir.join("grid");
-    fake_run(&grid, "aesac", "Hopper-v5", 0, 100.0, 50.0, 1000, 400);
-    fake_run(&grid, "aesac", "Hopper-v5", 1, 300.0, 70.0, 3000, 800);
-    fake_run(&grid, "esac", "Hopper-v5", 0, 50.0, 100.0, 2000, 1000);
-    fake_run(&grid, "esac", "Hopper-v5", 1, 70.0, 140.0, 2000, 1000);
-    fake_run(&grid, "esac", "Swimmer-v5", 4, 30.0, 10.0, 500, 100);
+    fake_run(&grid, "aesac", "Hopper-v5", 0, (100.0, 50.0, 1000, 400));
+    fake_run(&grid, "aesac", "Hopper-v5", 1, (300.0, 70.0, 3000, 800));
+    fake_run(&grid, "esac", "Hopper-v5", 0, (50.0, 100.0, 2000, 1000));
+    fake_run(&grid, "esac", "Hopper-v5", 1, (70.0, 140.0, 2000, 1000));
+    fake_run(&grid, "esac", "Swimmer-v5", 4, (30.0, 10.0, 500, 100));
     // The unbiased returns of the aesac runs; the second seed's eval.json is older than its run
     // (one generation of two) and must not be used.
-    fake_eval(&grid, "aesac-Hopper-v5-s0", 2, &[("actor", [90.0, 110.0]), ("mean", [40.0, 60.0]), ("best", [70.0, 70.0])]);
+    fake_eval(
+        &grid,
+        "aesac-Hopper-v5-s0",
+        2,
+        &[("actor", [90.0, 110.0]), ("mean", [40.0, 60.0]), ("best", [70.0, 70.0])],
+    );
     fake_eval(&grid, "aesac-Hopper-v5-s1", 1, &[("actor", [1.0, 1.0])]);
     let md = aerl(&["report", grid.to_str().unwrap(), "--episodes", "2"], &dir);
     let te = std::fs::read_to_string(grid.join("evaluated.csv")).unwrap();
@@ -182,8 +224,24 @@ fn a_grid_runs_every_cell_on_one_worker_pool_and_feeds_report() {
     let dir = scratch("grid");
     let grid = dir.join("grid");
     let args = [
-        "grid", grid.to_str().unwrap(), "--presets", "es,esac", "--envs", "Swimmer-v5", "--seeds", "0,1", "--generations", "2",
-        "--set", "hidden=16", "--set", "start_steps=100", "--set", "batch_size=16", "--set", "sac_updates_per_phase=5",
+        "grid",
+        grid.to_str().unwrap(),
+        "--presets",
+        "es,esac",
+        "--envs",
+        "Swimmer-v5",
+        "--seeds",
+        "0,1",
+        "--generations",
+        "2",
+        "--set",
+        "hidden=16",
+        "--set",
+        "start_steps=100",
+        "--set",
+        "batch_size=16",
+        "--set",
+        "sac_updates_per_phase=5",
     ];
     aerl(&args, &dir);
     for cell in ["es-Swimmer-v5-s0", "es-Swimmer-v5-s1", "esac-Swimmer-v5-s0", "esac-Swimmer-v5-s1"] {
@@ -200,12 +258,16 @@ fn a_grid_runs_every_cell_on_one_worker_pool_and_feeds_report() {
     assert!(md.contains("| task | es | esac |") && md.contains("(2) | "), "{md}");
     let te = std::fs::read_to_string(grid.join("evaluated.csv")).unwrap();
     let policies = |preset: &str| -> Vec<String> {
-        te.lines().filter(|l| l.starts_with(&format!("Swimmer-v5,{preset},"))).map(|l| l.split(',').nth(6).unwrap().to_string()).collect()
+        te.lines()
+            .filter(|l| l.starts_with(&format!("Swimmer-v5,{preset},")))
+            .map(|l| l.split(',').nth(6).unwrap().to_string())
+            .collect()
     };
     assert_eq!(policies("es"), ["best", "final", "mean"], "{te}");
     assert_eq!(policies("esac"), ["actor", "best", "final", "mean"], "{te}");
     for cell in ["es-Swimmer-v5-s0", "esac-Swimmer-v5-s1"] {
-        let e: Value = serde_json::from_str(&std::fs::read_to_string(grid.join(cell).join("eval.json")).unwrap()).unwrap();
+        let e: Value =
+            serde_json::from_str(&std::fs::read_to_string(grid.join(cell).join("eval.json")).unwrap()).unwrap();
         assert_eq!((e["generations"].as_u64(), e["episodes"].as_u64()), (Some(2), Some(2)), "{cell}: {e}");
     }
 }

@@ -6,7 +6,7 @@
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use aerl_tests::{assets, close, nums, python};
-use aerl_worker::{Env, Policy, EnvId};
+use aerl_worker::{Env, EnvId, Policy};
 use serde_json::json;
 
 #[test]
@@ -30,12 +30,18 @@ fn rust_forward_equals_pytorch_for_every_task() {
         env.reset(Some(3));
         let mut obs: Vec<Vec<f64>> = Vec::new();
         for t in 0..48 {
-            let a: Vec<f32> = env.action_low().iter().zip(env.action_high()).map(|(&l, &h)| rng.uniform_in(l as f64, h as f64) as f32).collect();
+            let a: Vec<f32> = env
+                .action_low()
+                .iter()
+                .zip(env.action_high())
+                .map(|(&l, &h)| rng.uniform_in(l as f64, h as f64) as f32)
+                .collect();
             env.step(&a).unwrap();
             let scale = if t % 8 == 7 { 25.0 } else { 1.0 };
             obs.push(env.obs().iter().map(|v| v * scale).collect());
         }
-        let eps: Vec<Vec<f32>> = obs.iter().map(|_| (0..id.act_dim()).map(|_| rng.standard_normal() as f32).collect()).collect();
+        let eps: Vec<Vec<f32>> =
+            obs.iter().map(|_| (0..id.act_dim()).map(|_| rng.standard_normal() as f32).collect()).collect();
         // torch receives the f32 observations the Rust forward computes with.
         let obs32: Vec<Vec<f64>> = obs.iter().map(|o| o.iter().map(|&v| v as f32 as f64).collect()).collect();
         let theirs = python(&json!({

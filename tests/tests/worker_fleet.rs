@@ -45,7 +45,10 @@ fn a_worker_waits_for_its_router_and_still_stops_on_sigterm() {
     );
     assert!(log(&path).contains("waiting until the learner's router answers"), "{}", log(&path));
     signal(w.id(), libc::SIGTERM);
-    assert!(wait_for(Duration::from_secs(5), || w.try_wait().unwrap().is_some()), "a connecting worker ignored SIGTERM");
+    assert!(
+        wait_for(Duration::from_secs(5), || w.try_wait().unwrap().is_some()),
+        "a connecting worker ignored SIGTERM"
+    );
     assert_eq!(w.wait().unwrap().code(), Some(0), "{}", log(&path));
 }
 
@@ -59,7 +62,11 @@ fn a_worker_logs_when_it_connects_loses_and_regains_its_router() {
     assert!(wait_for(Duration::from_secs(30), || log(&path).contains("connected to the router")), "{}", log(&path));
     signal(first.id(), libc::SIGKILL);
     first.wait().unwrap();
-    assert!(wait_for(Duration::from_secs(30), || log(&path).contains("lost the router")), "the worker did not notice:\n{}", log(&path));
+    assert!(
+        wait_for(Duration::from_secs(30), || log(&path).contains("lost the router")),
+        "the worker did not notice:\n{}",
+        log(&path)
+    );
     let mut second = learner(&dir, port, "second");
     assert!(
         wait_for(Duration::from_secs(40), || log(&path).contains("reconnected to the router")),
@@ -68,7 +75,8 @@ fn a_worker_logs_when_it_connects_loses_and_regains_its_router() {
     );
     // And it serves the new learner.
     assert!(
-        wait_for(Duration::from_secs(30), || std::fs::read_to_string(dir.join("second/metrics.jsonl")).is_ok_and(|m| m.lines().count() >= 2)),
+        wait_for(Duration::from_secs(30), || std::fs::read_to_string(dir.join("second/metrics.jsonl"))
+            .is_ok_and(|m| m.lines().count() >= 2)),
         "the second learner got no results:\n{}",
         log(&dir.join("second.log"))
     );
@@ -81,7 +89,11 @@ fn a_worker_logs_when_it_connects_loses_and_regains_its_router() {
 
 #[test]
 fn a_worker_refuses_bad_input_with_exit_status_2() {
-    for args in [vec!["--connect", "tcp/127.0.0.1:1", "--assets", "/nonexistent-aerl-assets"], vec![], vec!["--connect", "tcp/127.0.0.1:1", "--slots", "0"]] {
+    for args in [
+        vec!["--connect", "tcp/127.0.0.1:1", "--assets", "/nonexistent-aerl-assets"],
+        vec![],
+        vec!["--connect", "tcp/127.0.0.1:1", "--slots", "0"],
+    ] {
         let out = Command::new(bin("aerl-worker")).args(&args).output().unwrap();
         assert_eq!(out.status.code(), Some(2), "aerl-worker {args:?}: {}", String::from_utf8_lossy(&out.stderr));
         assert!(!out.stderr.is_empty(), "aerl-worker {args:?} said nothing");
@@ -91,7 +103,11 @@ fn a_worker_refuses_bad_input_with_exit_status_2() {
 /// Waits up to 5 s for `p` to exit after its stop signal; its exit code (`None`: a signal ended it).
 fn exit_within_5_s(p: &mut Process, what: &str, log: &Path) -> Option<i32> {
     let t = std::time::Instant::now();
-    assert!(wait_for(Duration::from_secs(5), || p.try_wait().unwrap().is_some()), "{what} did not exit within 5 s of SIGTERM:\n{}", self::log(log));
+    assert!(
+        wait_for(Duration::from_secs(5), || p.try_wait().unwrap().is_some()),
+        "{what} did not exit within 5 s of SIGTERM:\n{}",
+        self::log(log)
+    );
     let code = p.wait().unwrap().code();
     assert!(t.elapsed() < Duration::from_secs(5));
     code
@@ -114,7 +130,11 @@ fn sigterm_stops_a_connecting_worker_every_time() {
                 .stdout(Stdio::null())
                 .stderr(std::fs::File::create(&path).unwrap()),
         );
-        assert!(wait_for(Duration::from_secs(10), || log(&path).contains("connecting")), "worker {k} did not start:\n{}", log(&path));
+        assert!(
+            wait_for(Duration::from_secs(10), || log(&path).contains("connecting")),
+            "worker {k} did not start:\n{}",
+            log(&path)
+        );
         std::thread::sleep(Duration::from_millis(6 * k));
         signal(w.id(), libc::SIGTERM);
         if k % 2 == 1 {
@@ -122,7 +142,11 @@ fn sigterm_stops_a_connecting_worker_every_time() {
         }
         let code = exit_within_5_s(&mut w, &format!("worker {k}"), &path);
         let allowed: &[i32] = if k % 2 == 1 { &[0, 130] } else { &[0] };
-        assert!(code.is_some_and(|c| allowed.contains(&c)), "worker {k} exited with {code:?}, expected {allowed:?}:\n{}", log(&path));
+        assert!(
+            code.is_some_and(|c| allowed.contains(&c)),
+            "worker {k} exited with {code:?}, expected {allowed:?}:\n{}",
+            log(&path)
+        );
     }
 }
 
@@ -143,10 +167,18 @@ fn sigterm_stops_a_learner_waiting_for_workers() {
                 .stdout(Stdio::null())
                 .stderr(std::fs::File::create(&path).unwrap()),
         );
-        assert!(wait_for(Duration::from_secs(20), || log(&path).contains("waiting for workers")), "learner {k} did not start:\n{}", log(&path));
+        assert!(
+            wait_for(Duration::from_secs(20), || log(&path).contains("waiting for workers")),
+            "learner {k} did not start:\n{}",
+            log(&path)
+        );
         std::thread::sleep(Duration::from_millis(100 * k));
         signal(l.id(), libc::SIGTERM);
         assert_eq!(exit_within_5_s(&mut l, &format!("learner {k}"), &path), Some(0), "{}", log(&path));
-        assert!(dir.join(&name).join("checkpoint-00000001.ckpt").is_file(), "learner {k} stopped without its checkpoint:\n{}", log(&path));
+        assert!(
+            dir.join(&name).join("checkpoint-00000001.ckpt").is_file(),
+            "learner {k} stopped without its checkpoint:\n{}",
+            log(&path)
+        );
     }
 }

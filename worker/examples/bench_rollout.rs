@@ -18,20 +18,36 @@ use std::time::Instant;
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
-use aerl_worker::{Env, Mode, Roller, RolloutRequest, EnvId};
+use aerl_worker::{Env, EnvId, Mode, Roller, RolloutRequest};
 
 /// Rounds of (rollout, bare) measurements; the best of each is reported.
 const ROUNDS: usize = 5;
 
+/// An episode to replay through bare physics: its reset seed and its actions.
+type Replayed = (u64, Vec<Vec<f32>>);
+
 fn main() {
     let steps: usize = std::env::args().nth(1).map(|s| s.parse().expect("STEPS must be a number")).unwrap_or(20_000);
-    let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("AERL_ASSETS unset: run scripts/bench-rollout.sh"));
+    let assets = std::path::PathBuf::from(
+        std::env::var_os("AERL_ASSETS").expect("AERL_ASSETS unset: run scripts/bench-rollout.sh"),
+    );
     let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-rollout.sh");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/gym_numpy.py");
     println!("{steps} env steps per measurement, one thread; the Rust loops best of {ROUNDS}, taken in turns\n");
     println!(
         "{:<20} {:>12} {:>12} {:>8} {:>12} {:>9} {:>12} {:>11} {:>8} {:>8} {:>8} {:>8}",
-        "task", "rollout/s", "bare/s", "ratio", "gym+np/s", "vs gym", "rebuild ms", "avx512", "fwd us", "read us", "step us", "limit"
+        "task",
+        "rollout/s",
+        "bare/s",
+        "ratio",
+        "gym+np/s",
+        "vs gym",
+        "rebuild ms",
+        "avx512",
+        "fwd us",
+        "read us",
+        "step us",
+        "limit"
     );
     println!("(rollout/s on {:?}, what workers use here; avx512: the ratio on AVX-512)", aerl_worker::Simd::detect());
     for id in EnvId::ALL {
@@ -48,7 +64,7 @@ fn main() {
         // until `steps` steps are reached.
         let req = RolloutRequest::unmutated(&blob[..], Mode::Deterministic, 0, true);
         roller.prepare(&req).unwrap();
-        let run_rollouts = |roller: &mut Roller| -> (f64, Vec<(u64, Vec<Vec<f32>>)>) {
+        let run_rollouts = |roller: &mut Roller| -> (f64, Vec<Replayed>) {
             let (mut done, mut seed, mut episodes) = (0usize, 0u64, Vec::new());
             let t0 = Instant::now();
             while done < steps {
@@ -65,7 +81,16 @@ fn main() {
         let (low, high) = (roller.env_mut().action_low().to_vec(), roller.env_mut().action_high().to_vec());
         let ctrls: Vec<Vec<Vec<f64>>> = episodes
             .iter()
-            .map(|(_, acts)| acts.iter().map(|a| a.iter().enumerate().map(|(i, &t)| aerl_proto::layout::scale_action(t, low[i], high[i]) as f64).collect()).collect())
+            .map(|(_, acts)| {
+                acts.iter()
+                    .map(|a| {
+                        a.iter()
+                            .enumerate()
+                            .map(|(i, &t)| aerl_proto::layout::scale_action(t, low[i], high[i]) as f64)
+                            .collect()
+                    })
+                    .collect()
+            })
             .collect();
         // Bare physics: same resets, same (scaled) actions, frame_skip mj_steps, nothing else.
         let bare = |roller: &mut Roller| -> f64 {
@@ -85,7 +110,11 @@ fn main() {
         // Rollouts (the vector unit workers use, then AVX-512 where there is one) and bare physics, taken in
         // turns so that a machine whose speed drifts affects all three alike; the best of each.
         let used = aerl_worker::Simd::detect();
-        let simds = if aerl_worker::Simd::available().contains(&aerl_worker::Simd::Avx512) { vec![used, aerl_worker::Simd::Avx512] } else { vec![used] };
+        let simds = if aerl_worker::Simd::available().contains(&aerl_worker::Simd::Avx512) {
+            vec![used, aerl_worker::Simd::Avx512]
+        } else {
+            vec![used]
+        };
         let (mut best, mut best_bare) = (vec![0.0f64; simds.len()], 0.0f64);
         for _ in 0..ROUNDS {
             for (k, &simd) in simds.iter().enumerate() {
@@ -124,7 +153,11 @@ fn main() {
             .expect("cannot run the Gymnasium peer");
         assert!(out.status.success(), "gym_numpy.py failed: {}", String::from_utf8_lossy(&out.stderr));
         let text = String::from_utf8_lossy(&out.stdout);
-        let gym: f64 = text.split(':').nth(1).and_then(|v| v.trim().trim_end_matches('}').trim().parse().ok()).expect("peer output");
+        let gym: f64 = text
+            .split(':')
+            .nth(1)
+            .and_then(|v| v.trim().trim_end_matches('}').trim().parse().ok())
+            .expect("peer output");
         println!(
             "{:<20} {:>12.0} {:>12.0} {:>7.3}x {:>12.0} {:>8.1}x {:>12.2} {:>10} {:>8.2} {:>8.2} {:>8.2} {:>7.3}x",
             id.id(),

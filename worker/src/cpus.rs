@@ -93,7 +93,14 @@ mod tests {
         let root = tree("v2ns", &[("cpu.max", "150000 100000\n")]);
         assert_eq!(quota(&root, "0::/\n"), Some(1.5));
         // On a host: the process's cgroup below the root, and a tighter parent.
-        let root = tree("v2host", &[("cpu.max", "max 100000\n"), ("kube/pod1/cpu.max", "400000 100000\n"), ("kube/pod1/c1/cpu.max", "max 100000\n")]);
+        let root = tree(
+            "v2host",
+            &[
+                ("cpu.max", "max 100000\n"),
+                ("kube/pod1/cpu.max", "400000 100000\n"),
+                ("kube/pod1/c1/cpu.max", "max 100000\n"),
+            ],
+        );
         assert_eq!(quota(&root, "0::/kube/pod1/c1\n"), Some(4.0));
         // No quota anywhere.
         let root = tree("v2none", &[("cpu.max", "max 100000\n")]);

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use aerl_proto::noise::NoiseRng;
 use mujoco_rs::prelude::*;
 
-use crate::envs::{MAX_EPISODE_STEPS, RewardTerms, State, EnvId, VelNoise};
+use crate::envs::{EnvId, MAX_EPISODE_STEPS, RewardTerms, State, VelNoise};
 
 /// The environment variable naming the directory of the MJCF assets (Gymnasium's
 /// `gymnasium/envs/mujoco/assets`); `scripts/setup.sh` sets it.
@@ -16,9 +16,13 @@ pub const ASSETS_ENV: &str = "AERL_ASSETS";
 /// Why an environment could not be built or stepped.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error("no asset directory given: set {ASSETS_ENV} to Gymnasium's envs/mujoco/assets directory (scripts/setup.sh does)")]
+    #[error(
+        "no asset directory given: set {ASSETS_ENV} to Gymnasium's envs/mujoco/assets directory (scripts/setup.sh does)"
+    )]
     NoAssetDir,
-    #[error("MJCF asset {path} of {id} not found (the asset directory must be Gymnasium 1.4.0's envs/mujoco/assets; set {ASSETS_ENV})")]
+    #[error(
+        "MJCF asset {path} of {id} not found (the asset directory must be Gymnasium 1.4.0's envs/mujoco/assets; set {ASSETS_ENV})"
+    )]
     MissingAsset { id: EnvId, path: PathBuf },
     #[error("MuJoCo could not load {path} for {id}: {reason}")]
     BrokenAsset { id: EnvId, path: PathBuf, reason: String },
@@ -70,8 +74,11 @@ impl Env {
         if !path.is_file() {
             return Err(EnvError::MissingAsset { id, path });
         }
-        let model = MjModel::from_xml(&path)
-            .map_err(|e| EnvError::BrokenAsset { id, path: path.clone(), reason: e.to_string() })?;
+        let model = MjModel::from_xml(&path).map_err(|e| EnvError::BrokenAsset {
+            id,
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
         let (nq, nv, nu) = (model.ffi().nq as usize, model.ffi().nv as usize, model.ffi().nu as usize);
         let expected_obs = match id {
             EnvId::HalfCheetah | EnvId::Hopper | EnvId::Walker2d => nq - 1 + nv,

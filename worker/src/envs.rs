@@ -210,7 +210,13 @@ impl EnvId {
 
     /// Reward, its terms, and `terminated` of a step, from the state after the step and the
     /// forward velocity `x_velocity = (x_after - x_before) / dt`.
-    pub(crate) fn reward(self, s: &State<'_>, obs: &[f64], action: &[f32], x_velocity: f64) -> (f64, RewardTerms, bool) {
+    pub(crate) fn reward(
+        self,
+        s: &State<'_>,
+        obs: &[f64],
+        action: &[f32],
+        x_velocity: f64,
+    ) -> (f64, RewardTerms, bool) {
         let healthy = self.is_healthy(s, obs);
         let ctrl_cost = self.ctrl_cost_weight() * action.iter().map(|&a| (a as f64) * (a as f64)).sum::<f64>();
         let survive = if healthy { 1.0 } else { 0.0 };

@@ -5,15 +5,15 @@
 
 pub mod cpus;
 pub mod env;
+pub mod envs;
 pub mod mujoco_log;
 pub mod policy;
 pub mod rollout;
 pub mod serve;
 pub mod session;
 pub mod signals;
-pub mod envs;
 
 pub use env::{Env, EnvError, StepOutcome};
-pub use policy::{Policy, Simd};
-pub use rollout::{Mode, Rollout, RolloutError, RolloutRequest, Roller, Transitions};
 pub use envs::{EnvId, RewardTerms};
+pub use policy::{Policy, Simd};
+pub use rollout::{Mode, Roller, Rollout, RolloutError, RolloutRequest, Transitions};

@@ -49,9 +49,9 @@ fn options(args: Args) -> anyhow::Result<Options> {
     );
     let assets = match args.assets {
         Some(a) => a,
-        None => std::env::var_os("AERL_ASSETS")
-            .map(PathBuf::from)
-            .ok_or_else(|| anyhow::anyhow!("no MJCF asset directory: pass --assets DIR or set AERL_ASSETS (scripts/setup.sh does)"))?,
+        None => std::env::var_os("AERL_ASSETS").map(PathBuf::from).ok_or_else(|| {
+            anyhow::anyhow!("no MJCF asset directory: pass --assets DIR or set AERL_ASSETS (scripts/setup.sh does)")
+        })?,
     };
     anyhow::ensure!(assets.is_dir(), "asset directory {} does not exist", assets.display());
     let slots = args.slots.unwrap_or_else(aerl_worker::cpus::usable);

@@ -234,7 +234,11 @@ impl Policy {
     pub fn load(&mut self, params: &[f32]) -> Result<(), PolicyError> {
         let l = self.layout;
         if params.len() != l.individual_len() && params.len() != l.actor_len() {
-            return Err(PolicyError::BlobLength { got: params.len(), individual: l.individual_len(), actor: l.actor_len() });
+            return Err(PolicyError::BlobLength {
+                got: params.len(),
+                individual: l.individual_len(),
+                actor: l.actor_len(),
+            });
         }
         if let Some((index, &value)) = params.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(PolicyError::NonFinite { index, value });

@@ -78,7 +78,10 @@ impl Roller {
     /// A roller over `env` running policies of `layout` (see [`PolicyLayout::paper`]).
     pub fn new(env: Env, layout: PolicyLayout) -> Self {
         let id = env.id();
-        assert!(layout.obs_dim == id.obs_dim() && layout.act_dim == id.act_dim(), "policy layout {layout:?} does not fit {id}");
+        assert!(
+            layout.obs_dim == id.obs_dim() && layout.act_dim == id.act_dim(),
+            "policy layout {layout:?} does not fit {id}"
+        );
         Roller { env, layout, policy: None, params: Vec::new(), simd: crate::Simd::detect() }
     }
 
@@ -175,7 +178,12 @@ impl Roller {
                 tr.terminated.push(out.terminated);
             }
             if out.terminated || out.truncated {
-                return Ok(Rollout { fitness, steps: self.env.elapsed_steps(), terminated: out.terminated, transitions: tr });
+                return Ok(Rollout {
+                    fitness,
+                    steps: self.env.elapsed_steps(),
+                    terminated: out.terminated,
+                    transitions: tr,
+                });
             }
         }
     }

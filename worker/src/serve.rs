@@ -23,8 +23,8 @@ use tracing::{debug, info, warn};
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
-use crate::rollout::{Roller, RolloutRequest};
 use crate::envs::{EnvId, env_set_id};
+use crate::rollout::{Roller, RolloutRequest};
 use crate::{Env, signals};
 
 /// How a worker runs.
@@ -68,7 +68,11 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot subscribe to tasks: {e}"))?;
     let ad = WorkerAd { worker: id.clone(), version: PROTOCOL_VERSION, env_set: env_set_id(), slots: opts.slots };
-    let token = session.liveliness().declare_token(ad.key()).wait().map_err(|e| anyhow::anyhow!("cannot declare liveliness: {e}"))?;
+    let token = session
+        .liveliness()
+        .declare_token(ad.key())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot declare liveliness: {e}"))?;
     info!(worker = %id, slots = opts.slots, "worker ready; waiting for tasks");
 
     let shared = Arc::new(Slots {
@@ -82,7 +86,10 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
     let threads: Vec<_> = (0..opts.slots)
         .map(|k| {
             let s = shared.clone();
-            std::thread::Builder::new().name(format!("slot-{k}")).spawn(move || s.run_slot()).context("cannot start a slot thread")
+            std::thread::Builder::new()
+                .name(format!("slot-{k}"))
+                .spawn(move || s.run_slot())
+                .context("cannot start a slot thread")
         })
         .collect::<anyhow::Result<_>>()?;
     while !signals::stop_requested() {
@@ -251,7 +258,8 @@ impl Slots {
                 // Block, not zenoh's default Drop: under load Drop loses large messages (a
                 // result with transitions is hundreds of kB), and a lost result stalls its task
                 // until `task_timeout_s`.
-                let put = self.session.put(keys::result(run, &self.id), payload).congestion_control(CongestionControl::Block);
+                let put =
+                    self.session.put(keys::result(run, &self.id), payload).congestion_control(CongestionControl::Block);
                 if let Err(e) = put.wait() {
                     warn!(run, task = spec.id, "cannot send the result: {e}");
                 }
@@ -307,7 +315,13 @@ impl Slots {
         }
         debug!(run, task = spec.id, fitness = r.fitness, steps = r.steps, "task done");
         let seconds = started.elapsed().as_secs_f32();
-        Ok(Outcome::Done { fitness: r.fitness, steps: r.steps, terminated: r.terminated, transitions: r.transitions, seconds })
+        Ok(Outcome::Done {
+            fitness: r.fitness,
+            steps: r.steps,
+            terminated: r.terminated,
+            transitions: r.transitions,
+            seconds,
+        })
     }
 
     /// The base a recipe makes, from the cache or built from its blobs (a pair of mirrored
@@ -348,7 +362,8 @@ impl Slots {
             let sample = match reply.result() {
                 Ok(s) => s,
                 Err(e) => {
-                    last = format!("blob {id}: the learner answered {}", String::from_utf8_lossy(&e.payload().to_bytes()));
+                    last =
+                        format!("blob {id}: the learner answered {}", String::from_utf8_lossy(&e.payload().to_bytes()));
                     continue;
                 }
             };

@@ -18,7 +18,8 @@ pub enum Role {
 pub fn config(file: Option<&Path>, role: Role, connect: &[String], listen: &[String]) -> anyhow::Result<zenoh::Config> {
     let err = |what: &str, e: zenoh::Error| anyhow::anyhow!("Zenoh config: {what}: {e}");
     let mut c = match file {
-        Some(f) => zenoh::Config::from_file(f).map_err(|e| anyhow::anyhow!("cannot read the Zenoh config {}: {e}", f.display()))?,
+        Some(f) => zenoh::Config::from_file(f)
+            .map_err(|e| anyhow::anyhow!("cannot read the Zenoh config {}: {e}", f.display()))?,
         None => {
             let mut c = zenoh::Config::default();
             let mode = match role {
@@ -29,8 +30,11 @@ pub fn config(file: Option<&Path>, role: Role, connect: &[String], listen: &[Str
             // A client keeps trying to reach its router rather than giving up at start.
             if role == Role::Client {
                 c.insert_json5("connect/timeout_ms", "-1").map_err(|e| err("connect/timeout_ms", e))?;
-                c.insert_json5("connect/retry", "{period_init_ms: 200, period_max_ms: 2000, period_increase_factor: 2}")
-                    .map_err(|e| err("connect/retry", e))?;
+                c.insert_json5(
+                    "connect/retry",
+                    "{period_init_ms: 200, period_max_ms: 2000, period_increase_factor: 2}",
+                )
+                .map_err(|e| err("connect/retry", e))?;
             }
             c
         }
@@ -38,10 +42,12 @@ pub fn config(file: Option<&Path>, role: Role, connect: &[String], listen: &[Str
     c.insert_json5("scouting/multicast/enabled", "false").map_err(|e| err("scouting/multicast/enabled", e))?;
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
     if !connect.is_empty() {
-        c.insert_json5("connect/endpoints", &list(connect)).map_err(|e| err(&format!("connect endpoints {connect:?}"), e))?;
+        c.insert_json5("connect/endpoints", &list(connect))
+            .map_err(|e| err(&format!("connect endpoints {connect:?}"), e))?;
     }
     if !listen.is_empty() {
-        c.insert_json5("listen/endpoints", &list(listen)).map_err(|e| err(&format!("listen endpoints {listen:?}"), e))?;
+        c.insert_json5("listen/endpoints", &list(listen))
+            .map_err(|e| err(&format!("listen endpoints {listen:?}"), e))?;
     }
     Ok(c)
 }
@@ -59,7 +65,8 @@ pub fn fresh_id(prefix: char) -> String {
 /// by default `info` with Zenoh's and MuJoCo's chatter at `warn`.
 pub fn init_logs(json: bool) {
     use std::io::IsTerminal;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn,mujoco=warn".into());
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn,mujoco=warn".into());
     let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
     if json {
         builder.json().init();

@@ -36,7 +36,10 @@ fn mujoco_warnings_go_to_tracing_not_to_a_log_file() {
     env.simulate(1);
 
     let logged = String::from_utf8(capture.0.lock().unwrap().clone()).unwrap();
-    assert!(logged.contains("WARN") && logged.to_lowercase().contains("ctrl"), "no MuJoCo warning in tracing: {logged:?}");
+    assert!(
+        logged.contains("WARN") && logged.to_lowercase().contains("ctrl"),
+        "no MuJoCo warning in tracing: {logged:?}"
+    );
     assert!(!dir.join("MUJOCO_LOG.TXT").exists(), "MuJoCo wrote MUJOCO_LOG.TXT");
     std::fs::remove_dir_all(&dir).unwrap();
 }

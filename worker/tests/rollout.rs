@@ -3,7 +3,7 @@
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::{fill_standard_normal, perturb};
-use aerl_worker::{Env, Mode, Policy, Roller, RolloutError, RolloutRequest, EnvId};
+use aerl_worker::{Env, EnvId, Mode, Policy, Roller, RolloutError, RolloutRequest};
 
 fn roller(env: EnvId) -> Roller {
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run through scripts/test.sh"));
@@ -93,8 +93,14 @@ fn refuses_what_it_cannot_run() {
     let ind = blob(r.layout(), false, 4);
     assert!(matches!(r.run(&req(&ind, Mode::Stochastic)), Err(RolloutError::NeedsActor { .. })));
     assert!(matches!(r.run(&req(&ind[1..], Mode::Deterministic)), Err(RolloutError::Policy(_))));
-    assert!(matches!(r.run(&RolloutRequest { sign: 0.5, ..req(&ind, Mode::Deterministic) }), Err(RolloutError::BadSign(_))));
-    assert!(matches!(r.run(&RolloutRequest { lambda: f32::NAN, ..req(&ind, Mode::Deterministic) }), Err(RolloutError::BadLambda(_))));
+    assert!(matches!(
+        r.run(&RolloutRequest { sign: 0.5, ..req(&ind, Mode::Deterministic) }),
+        Err(RolloutError::BadSign(_))
+    ));
+    assert!(matches!(
+        r.run(&RolloutRequest { lambda: f32::NAN, ..req(&ind, Mode::Deterministic) }),
+        Err(RolloutError::BadLambda(_))
+    ));
     let mut nan = ind.clone();
     nan[3] = f32::INFINITY;
     assert!(r.run(&req(&nan, Mode::Deterministic)).is_err());

@@ -75,7 +75,14 @@ fn adam_values(c: [f32; 5], p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f3
 /// The CPU has AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn adam_values_avx2(c: [f32; 5], p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
+unsafe fn adam_values_avx2(
+    c: [f32; 5],
+    p: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    g: &[f32],
+    target: Option<(&mut [f32], f32)>,
+) {
     adam_values(c, p, m, v, g, target)
 }
 

@@ -55,7 +55,10 @@ impl NoiseTable {
     /// `out = base + scale * eps(seed)`, bit for bit what [`aerl_proto::noise::perturb`] gives.
     pub fn perturb(&self, base: &[f32], seed: u64, scale: f32, out: &mut [f32]) {
         let eps = self.get(seed);
-        assert!(base.len() == self.dim && out.len() == self.dim, "NoiseTable::perturb: lengths differ from the table's");
+        assert!(
+            base.len() == self.dim && out.len() == self.dim,
+            "NoiseTable::perturb: lengths differ from the table's"
+        );
         for ((o, &b), &e) in out.iter_mut().zip(base).zip(eps) {
             *o = b + scale * e;
         }
@@ -147,7 +150,11 @@ mod tests {
     fn the_vector_paths_give_the_plain_loops_bits() {
         let dim = 1000 + 7;
         let members: Vec<Member> = (0..7)
-            .map(|i| Member { seed: 10 + i as u64 / 2, sign: if i % 2 == 0 { 1.0 } else { -1.0 }, utility: [0.3, -0.1, 0.0, 0.45, -0.2, 0.05, -0.5][i] })
+            .map(|i| Member {
+                seed: 10 + i as u64 / 2,
+                sign: if i % 2 == 0 { 1.0 } else { -1.0 },
+                utility: [0.3, -0.1, 0.0, 0.45, -0.2, 0.05, -0.5][i],
+            })
             .collect();
         let noise = NoiseTable::new(members.iter().map(|m| m.seed), dim);
         let mut plain = vec![0f64; dim];
@@ -160,7 +167,11 @@ mod tests {
         let scale = 1.0 / (members.len() as f64 * 0.03);
         let plain: Vec<f32> = plain.iter().map(|&a| (a * scale) as f32).collect();
         assert_eq!(gradient(&members, 0.03, &noise), plain);
-        let terms: Vec<(f64, &[f32])> = members.iter().map(|m| ((m.utility * m.sign) as f64, noise.get(m.seed))).filter(|&(w, _)| w != 0.0).collect();
+        let terms: Vec<(f64, &[f32])> = members
+            .iter()
+            .map(|m| ((m.utility * m.sign) as f64, noise.get(m.seed)))
+            .filter(|&(w, _)| w != 0.0)
+            .collect();
         let mut portable = vec![0f32; dim];
         weighted_sum(&terms, scale, &mut portable);
         assert_eq!(portable, plain);
@@ -187,7 +198,8 @@ mod tests {
         let start = f(&theta);
         let mut x = vec![0f32; dim];
         for generation in 0..300u64 {
-            let draws: Vec<(u64, f32)> = (0..n as u64).map(|i| (generation * 1000 + i / 2, if i % 2 == 0 { 1.0 } else { -1.0 })).collect();
+            let draws: Vec<(u64, f32)> =
+                (0..n as u64).map(|i| (generation * 1000 + i / 2, if i % 2 == 0 { 1.0 } else { -1.0 })).collect();
             let fit: Vec<f64> = draws
                 .iter()
                 .map(|&(seed, sign)| {
@@ -202,7 +214,8 @@ mod tests {
             if generation == 0 {
                 let true_dir: Vec<f32> = target.iter().zip(&theta).map(|(t, th)| t - th).collect();
                 let cos = g.iter().zip(&true_dir).map(|(a, b)| a * b).sum::<f32>()
-                    / (g.iter().map(|a| a * a).sum::<f32>().sqrt() * true_dir.iter().map(|b| b * b).sum::<f32>().sqrt());
+                    / (g.iter().map(|a| a * a).sum::<f32>().sqrt()
+                        * true_dir.iter().map(|b| b * b).sum::<f32>().sqrt());
                 assert!(cos > 0.3, "first ES gradient is not uphill: cos = {cos}");
             }
             adam.ascend(&mut theta, &g);

@@ -121,9 +121,14 @@ impl Replay {
         let h = &s.held;
         let n = h.len();
         anyhow::ensure!(
-            n <= s.capacity && s.pos < s.capacity && h.obs.len() == n * h.obs_dim && h.next_obs.len() == n * h.obs_dim
-                && h.act.len() == n * h.act_dim && h.terminated.len() == n
-                && s.sources.len() == n && s.sources.iter().all(|&k| (k as usize) < Source::ALL.len()),
+            n <= s.capacity
+                && s.pos < s.capacity
+                && h.obs.len() == n * h.obs_dim
+                && h.next_obs.len() == n * h.obs_dim
+                && h.act.len() == n * h.act_dim
+                && h.terminated.len() == n
+                && s.sources.len() == n
+                && s.sources.iter().all(|&k| (k as usize) < Source::ALL.len()),
             "inconsistent replay buffer in checkpoint"
         );
         let mut r = Replay::new(s.capacity, h.obs_dim, h.act_dim, 0);
@@ -166,7 +171,13 @@ impl Replay {
         let (o, a) = (self.obs_dim as i64, self.act_dim as i64);
         let t = |v: &[f32], w: i64| Tensor::from_slice(v).view([size as i64, w]).to_device(device);
         let col = |v: &[f32]| Tensor::from_slice(v).to_device(device);
-        Minibatch { obs: t(&obs, o), act: t(&act, a), reward: col(&reward), next_obs: t(&next_obs, o), terminated: col(&terminated) }
+        Minibatch {
+            obs: t(&obs, o),
+            act: t(&act, a),
+            reward: col(&reward),
+            next_obs: t(&next_obs, o),
+            terminated: col(&terminated),
+        }
     }
 
     /// The rows of `slots`, field by field: `[s, a, s', r, terminated (0 or 1)]`, each row's cache
@@ -203,7 +214,11 @@ impl Replay {
             for line in first..=last {
                 // SAFETY: a prefetch only hints; the address lies within the row (its first
                 // line's start clamped to the row's first value).
-                unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((line * 64).max(row.as_ptr() as usize) as *const i8) };
+                unsafe {
+                    std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                        (line * 64).max(row.as_ptr() as usize) as *const i8,
+                    )
+                };
             }
         }
     }
@@ -264,7 +279,8 @@ mod tests {
         }
         // And the states: transition k of the episode from `start` has s = (start + 2k, start +
         // 2k + 1), s' = s + 2, and reward start + k.
-        let (obs, next) = (Vec::<f32>::try_from(&a.obs.view([-1])).unwrap(), Vec::<f32>::try_from(&a.next_obs.view([-1])).unwrap());
+        let (obs, next) =
+            (Vec::<f32>::try_from(&a.obs.view([-1])).unwrap(), Vec::<f32>::try_from(&a.next_obs.view([-1])).unwrap());
         for (row, &r) in rew.iter().enumerate() {
             let start = if r >= 100.0 { 100.0 } else { 0.0 };
             let s0 = start + 2.0 * (r - start);

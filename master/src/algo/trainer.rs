@@ -19,21 +19,21 @@ use std::time::Instant;
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::{NoiseRng, derive_seed};
 use aerl_proto::recipe::MAX_RECIPE_STEPS;
-use aerl_worker::{Mode, Rollout, EnvId};
+use aerl_worker::{EnvId, Mode, Rollout};
 use anyhow::Context;
 
-use crate::algo::adaptive::Adaptive;
-use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
-use crate::outputs::metrics::{Metrics, Row};
 use crate::algo::adam::Adam;
+use crate::algo::adaptive::Adaptive;
 use crate::algo::es::{Member, NoiseTable, centered_ranks, gradient};
-use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
 use crate::algo::population::{Composition, Kind, Slot, ranks};
 use crate::algo::replay::{Replay, Source};
 use crate::algo::sac::networks::uniform_init;
 use crate::algo::sac::{Direction, Sac, SacParams, UpdateStats};
-use crate::learner::LearnerDevice;
 use crate::algo::schedule::mutation_rate;
+use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
+use crate::learner::LearnerDevice;
+use crate::outputs::metrics::{Metrics, Row};
+use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
 
 /// Streams of the run seed (`derive_seed(seed, stream)`), one per use, so that adding draws to
 /// one never shifts another.
@@ -117,7 +117,13 @@ impl<E: Evaluator> Trainer<E> {
         cfg.validate()?;
         let layout = cfg.layout()?;
         let sac = if cfg.uses_sac() {
-            let params = SacParams { lr: cfg.beta_rl, gamma: cfg.gamma, tau: cfg.tau, direction: cfg.direction, kappa: cfg.kappa };
+            let params = SacParams {
+                lr: cfg.beta_rl,
+                gamma: cfg.gamma,
+                tau: cfg.tau,
+                direction: cfg.direction,
+                kappa: cfg.kappa,
+            };
             Some(Sac::new(layout, params, device, derive_seed(cfg.seed, stream::NETWORKS))?)
         } else {
             None
@@ -139,7 +145,8 @@ impl<E: Evaluator> Trainer<E> {
         };
         let metrics = match run_dir {
             Some(dir) => {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create run directory {}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create run directory {}", dir.display()))?;
                 std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
                 Some(Metrics::new(dir)?)
             }
@@ -177,12 +184,21 @@ impl<E: Evaluator> Trainer<E> {
     /// Continues the run in `run_dir` from `state`, read from `checkpoint` (see
     /// [`crate::outputs::checkpoint::read`], which checks it against the run's config): the config is the
     /// run's `config.toml`, and `metrics.jsonl` is cut back to the checkpoint's generation.
-    pub fn resume(device: LearnerDevice, evaluator: E, run_dir: &Path, state: TrainerState, checkpoint: &Path) -> anyhow::Result<Self> {
+    pub fn resume(
+        device: LearnerDevice,
+        evaluator: E,
+        run_dir: &Path,
+        state: TrainerState,
+        checkpoint: &Path,
+    ) -> anyhow::Result<Self> {
         let (cfg, _) = crate::outputs::run_config(run_dir)?;
         let mut t = Trainer::new(cfg, device, evaluator, None)?;
         t.restore(state)?;
         // Keep the rows of the generations the checkpoint holds; later rows are recomputed.
-        t.metrics = Some(Metrics::resume(run_dir, t.generation).with_context(|| format!("resuming from {}", checkpoint.display()))?);
+        t.metrics = Some(
+            Metrics::resume(run_dir, t.generation)
+                .with_context(|| format!("resuming from {}", checkpoint.display()))?,
+        );
         t.run_dir = Some(run_dir.to_path_buf());
         Ok(t)
     }
@@ -301,7 +317,7 @@ impl<E: Evaluator> Trainer<E> {
                 self.checkpoint()?;
                 return Ok(false);
             }
-            if every > 0 && self.generation % every == 0 && !self.finished() {
+            if every > 0 && self.generation.is_multiple_of(every) && !self.finished() {
                 self.checkpoint()?;
             }
         }
@@ -341,7 +357,7 @@ impl<E: Evaluator> Trainer<E> {
     /// ES mean, on its own episode seed; nothing it returns reaches the replay or the ranking.
     fn submit_mean_eval(&mut self) -> anyhow::Result<Option<Batch>> {
         let every = self.cfg.mean_eval_every;
-        if every == 0 || self.generation % every != 0 {
+        if every == 0 || !self.generation.is_multiple_of(every) {
             return Ok(None);
         }
         let env_seed = derive_seed(derive_seed(self.cfg.seed, stream::MEAN_EVAL), self.generation);
@@ -379,7 +395,9 @@ impl<E: Evaluator> Trainer<E> {
             let mut of_kind = Vec::with_capacity(comp.groups(kind));
             for j in 0..comp.groups(kind) {
                 let base = match (kind, self.elites.get(j)) {
-                    (Kind::Crossover, Some(elite)) => Base::crossover(elite, &mean, self.cx_rng.next_u64(), &self.layout),
+                    (Kind::Crossover, Some(elite)) => {
+                        Base::crossover(elite, &mean, self.cx_rng.next_u64(), &self.layout)
+                    }
                     // Generation 0 has no elites yet: its crossover individuals start from the mean.
                     _ => mean.clone(),
                 };
@@ -445,10 +463,11 @@ impl<E: Evaluator> Trainer<E> {
             theta
         };
         let every = self.cfg.diversity_every;
-        if let (Some(dir), true) = (&self.run_dir, every > 0 && self.generation % every == 0) {
+        if let (Some(dir), true) = (&self.run_dir, every > 0 && self.generation.is_multiple_of(every)) {
             let fc1 = self.layout.fc1();
             let kinds: Vec<Kind> = slots.iter().map(|s| s.kind).collect();
-            let rows: Vec<Vec<f32>> = (0..tasks.len()).map(|i| exact(i)[fc1.offset..fc1.bias_offset()].to_vec()).collect();
+            let rows: Vec<Vec<f32>> =
+                (0..tasks.len()).map(|i| exact(i)[fc1.offset..fc1.bias_offset()].to_vec()).collect();
             crate::outputs::diversity::write(dir, self.generation, &kinds, &rows)?;
         }
         let mut order: Vec<usize> = (0..fitness.len()).collect();
@@ -501,7 +520,14 @@ impl<E: Evaluator> Trainer<E> {
         self.elites = order
             .iter()
             .take(comp.groups(Kind::Crossover))
-            .map(|&i| tasks[i].blob.mutated(tasks[i].noise_seed, tasks[i].sign * tasks[i].lambda, exact(i), MAX_RECIPE_STEPS - 2))
+            .map(|&i| {
+                tasks[i].blob.mutated(
+                    tasks[i].noise_seed,
+                    tasks[i].sign * tasks[i].lambda,
+                    exact(i),
+                    MAX_RECIPE_STEPS - 2,
+                )
+            })
             .collect();
         self.update_lambda(&u);
         let row_n_rl = self.n_rl;
@@ -576,8 +602,11 @@ impl<E: Evaluator> Trainer<E> {
     /// towards this generation's best individual.
     fn train(&mut self, exploration: Batch, generations_owed: u64) -> anyhow::Result<PhaseStats> {
         let explored: u64 = self.collect(exploration, |_| Source::Exploration)?.iter().map(|r| r.steps as u64).sum();
-        let updates =
-            if self.cfg.sac_updates_per_phase == 0 { explored } else { generations_owed * self.cfg.sac_updates_per_phase };
+        let updates = if self.cfg.sac_updates_per_phase == 0 {
+            explored
+        } else {
+            generations_owed * self.cfg.sac_updates_per_phase
+        };
         let mut stats = PhaseStats::default();
         if self.replay.as_ref().unwrap().len() < self.cfg.start_steps {
             return Ok(stats);
@@ -606,7 +635,7 @@ impl<E: Evaluator> Trainer<E> {
                 self.lambda = mutation_rate(self.generation + 1, cfg.generations, cfg.lambda_start, cfg.lambda_final)
             }
             MutationSchedule::Amt => {
-                if (self.generation + 1) % cfg.amt_every == 0 && !u.is_empty() {
+                if (self.generation + 1).is_multiple_of(cfg.amt_every) && !u.is_empty() {
                     let max = u.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
                     let mean = u.iter().map(|&v| v as f64).sum::<f64>() / u.len() as f64;
                     let d = (max - mean).abs();
@@ -621,7 +650,8 @@ impl<E: Evaluator> Trainer<E> {
     /// The row's fields every preset has; the population's own (kinds, elites, the ES mean's
     /// return) are left empty for the caller.
     fn row(&self, fitness: Vec<f64>, ranks: Vec<usize>, n_rl: usize, sac_phase: bool, s: PhaseStats) -> Row {
-        let [replay_exploration, replay_rl, replay_es, replay_cx] = self.replay.as_ref().map_or([0.0; 4], Replay::shares);
+        let [replay_exploration, replay_rl, replay_es, replay_cx] =
+            self.replay.as_ref().map_or([0.0; 4], Replay::shares);
         let best = fitness.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let worst = fitness.iter().cloned().fold(f64::INFINITY, f64::min);
         let mean = fitness.iter().sum::<f64>() / fitness.len().max(1) as f64;
@@ -669,7 +699,9 @@ impl<E: Evaluator> Trainer<E> {
     /// - `mean_policy.safetensors`: the ES mean, unmutated (presets with a population).
     pub fn write_policies(&self) -> anyhow::Result<()> {
         let Some(dir) = &self.run_dir else { return Ok(()) };
-        let write = |name: &str, individual: &[f32]| crate::outputs::policy_file::write(&dir.join(name), self.layout, individual, self.env_id());
+        let write = |name: &str, individual: &[f32]| {
+            crate::outputs::policy_file::write(&dir.join(name), self.layout, individual, self.env_id())
+        };
         write("final_policy.safetensors", &self.last_best)?;
         if let Some((_, best)) = &self.best {
             write("best_policy.safetensors", best)?;

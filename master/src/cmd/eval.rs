@@ -40,7 +40,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     };
     if args.policy.is_dir() {
         let ev = evaluate_run(&args.policy, args.episodes, args.seed, &assets)?;
-        println!("{:<8} {:>10} {:>9} {:>10} {:>10}  over {} episodes (seeds {}..)", "policy", "mean", "sd", "min", "max", ev.episodes, ev.seed);
+        println!(
+            "{:<8} {:>10} {:>9} {:>10} {:>10}  over {} episodes (seeds {}..)",
+            "policy", "mean", "sd", "min", "max", ev.episodes, ev.seed
+        );
         for (name, r) in &ev.policies {
             println!("{name:<8} {:>10.2} {:>9.2} {:>10.2} {:>10.2}", r.mean, r.sd, r.min, r.max);
         }
@@ -51,18 +54,38 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     check_env(&policy, &args.policy)?;
     let (r, rollouts) = returns(&policy, args.episodes, args.seed, &assets)?;
     for (k, o) in rollouts.iter().enumerate() {
-        println!("episode {k:>3}  return {:>10.2}  steps {:>4}{}", o.fitness, o.steps, if o.terminated { "  terminated" } else { "" });
+        println!(
+            "episode {k:>3}  return {:>10.2}  steps {:>4}{}",
+            o.fitness,
+            o.steps,
+            if o.terminated { "  terminated" } else { "" }
+        );
     }
-    println!("{}: mean {:.2}  sd {:.2}  min {:.2}  max {:.2}  over {} episodes", policy.env, r.mean, r.sd, r.min, r.max, r.returns.len());
+    println!(
+        "{}: mean {:.2}  sd {:.2}  min {:.2}  max {:.2}  over {} episodes",
+        policy.env,
+        r.mean,
+        r.sd,
+        r.min,
+        r.max,
+        r.returns.len()
+    );
     Ok(())
 }
 
 /// `episodes` deterministic episodes of `policy` (reset seeds `seed`, `seed + 1`, ...) on this
 /// machine's cores: their returns, and the rollouts.
-pub fn returns(policy: &PolicyFile, episodes: u64, seed: u64, assets: &Path) -> anyhow::Result<(Returns, Vec<aerl_worker::Rollout>)> {
+pub fn returns(
+    policy: &PolicyFile,
+    episodes: u64,
+    seed: u64,
+    assets: &Path,
+) -> anyhow::Result<(Returns, Vec<aerl_worker::Rollout>)> {
     let mut ev = InProcess::new(policy.env, policy.layout, assets, 0)?;
     let blob: Arc<[f32]> = policy.individual.clone().into();
-    let tasks: Vec<EvalTask> = (0..episodes).map(|k| EvalTask::unmutated(blob.clone().into(), aerl_worker::Mode::Deterministic, seed + k, false)).collect();
+    let tasks: Vec<EvalTask> = (0..episodes)
+        .map(|k| EvalTask::unmutated(blob.clone().into(), aerl_worker::Mode::Deterministic, seed + k, false))
+        .collect();
     let out = ev.evaluate(tasks)?;
     let r = Returns::new(out.iter().map(|o| o.fitness).collect(), out.iter().map(|o| o.steps as u64).sum());
     Ok((r, out))
@@ -79,7 +102,12 @@ pub fn evaluate_run(dir: &Path, episodes: u64, seed: u64, assets: &Path) -> anyh
             policies.insert(name.to_string(), r);
         }
     }
-    anyhow::ensure!(!policies.is_empty(), "{} holds no policy file ({})", dir.display(), POLICIES.map(|p| p.1).join(", "));
+    anyhow::ensure!(
+        !policies.is_empty(),
+        "{} holds no policy file ({})",
+        dir.display(),
+        POLICIES.map(|p| p.1).join(", ")
+    );
     let ev = RunEvaluation { generations, episodes, seed, policies };
     evaluation::write(dir, &ev)?;
     Ok(ev)

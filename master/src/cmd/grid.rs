@@ -42,8 +42,15 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
     for preset in &args.presets {
         for env in &args.envs {
             for &seed in &args.seeds {
-                let cfg = resolve_settings(&None, &Some(preset.clone()), &Some(env.clone()), Some(seed), args.generations, &args.overrides)
-                    .with_context(|| format!("grid cell {preset} x {env} x seed {seed}"))?;
+                let cfg = resolve_settings(
+                    &None,
+                    &Some(preset.clone()),
+                    &Some(env.clone()),
+                    Some(seed),
+                    args.generations,
+                    &args.overrides,
+                )
+                .with_context(|| format!("grid cell {preset} x {env} x seed {seed}"))?;
                 plan.push(cfg);
             }
         }
@@ -73,7 +80,11 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
             eprintln!("aerl grid: {label}: resuming from {}", ckpt.display());
             Trainer::resume(device, evaluator(&session, &on_disk, &assets)?, &dir, state, &ckpt)?
         } else {
-            anyhow::ensure!(rows == 0, "{} holds {rows} generations but no checkpoint; remove it to run the cell again", dir.display());
+            anyhow::ensure!(
+                rows == 0,
+                "{} holds {rows} generations but no checkpoint; remove it to run the cell again",
+                dir.display()
+            );
             eprintln!("aerl grid: {label} -> {}", dir.display());
             let ev = evaluator(&session, &cfg, &assets)?;
             Trainer::new(cfg, device, ev, Some(&dir))?

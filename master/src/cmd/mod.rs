@@ -10,14 +10,13 @@ pub mod train;
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use aerl_worker::session::{self, Role};
+use anyhow::Context;
 
 use crate::config::Config;
 use crate::outputs::metrics::Row;
 use crate::runtime::cluster::{self, Cluster};
 use crate::runtime::local_workers::{self, LocalWorkers};
-
 
 /// Where rollouts run: local worker processes, remote workers, or both. Each may also come from
 /// the environment (a container image sets them once, so `aerl resume RUN_DIR` there serves the
@@ -54,10 +53,10 @@ pub fn resolve_settings(
         (None, Some(p)) => Config::preset(p)?,
         (None, None) => Config::preset("aesac")?,
     };
-    if let (Some(_), Some(p)) = (config, preset) {
-        if *p != cfg.preset {
-            anyhow::bail!("--preset {p} contradicts preset = {:?} in the config file; give one of them", cfg.preset);
-        }
+    if let (Some(_), Some(p)) = (config, preset)
+        && *p != cfg.preset
+    {
+        anyhow::bail!("--preset {p} contradicts preset = {:?} in the config file; give one of them", cfg.preset);
     }
     if let Some(e) = env {
         cfg.env = e.clone();
@@ -90,9 +89,11 @@ pub fn progress(generations: u64, from: u64) -> impl FnMut(&Row) {
     let bar = std::io::stderr().is_terminal().then(|| {
         let b = indicatif::ProgressBar::new(generations).with_position(from);
         b.set_style(
-            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] gen {pos}/{len}  {per_sec}  ETA {eta}  {msg}")
-                .expect("a valid template")
-                .progress_chars("=> "),
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:30}] gen {pos}/{len}  {per_sec}  ETA {eta}  {msg}",
+            )
+            .expect("a valid template")
+            .progress_chars("=> "),
         );
         b.reset_eta();
         b
@@ -101,7 +102,10 @@ pub fn progress(generations: u64, from: u64) -> impl FnMut(&Row) {
     move |r: &Row| {
         if let Some(b) = &bar {
             b.set_position(r.generation + 1);
-            b.set_message(format!("best {:.1}  mean {:.1}  N_RL {}  steps {}  updates {}", r.best_fitness, r.mean_fitness, r.n_rl, r.env_steps, r.sac_updates));
+            b.set_message(format!(
+                "best {:.1}  mean {:.1}  N_RL {}  steps {}  updates {}",
+                r.best_fitness, r.mean_fitness, r.n_rl, r.env_steps, r.sac_updates
+            ));
             if r.generation + 1 >= generations {
                 b.finish();
             }
@@ -138,7 +142,11 @@ pub fn finish(done: bool, run_dir: &std::path::Path) {
 /// The learner's Zenoh session and, unless told otherwise, local workers connected to it
 /// (their logs in `log_dir`). Declare the workers after whatever uses the session, so that they
 /// stop first.
-pub fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::path::Path) -> anyhow::Result<(zenoh::Session, Option<LocalWorkers>)> {
+pub fn start_session(
+    w: &WorkerArgs,
+    assets: &std::path::Path,
+    log_dir: &std::path::Path,
+) -> anyhow::Result<(zenoh::Session, Option<LocalWorkers>)> {
     // From the environment, an empty value means none.
     let zenoh_config = w.zenoh_config.as_deref().filter(|p| !p.as_os_str().is_empty());
     let given: Vec<String> = w.listen.iter().filter(|l| !l.is_empty()).cloned().collect();
@@ -177,7 +185,13 @@ pub fn start_session(w: &WorkerArgs, assets: &std::path::Path, log_dir: &std::pa
 
 /// The Zenoh evaluator of one run of `cfg` on `session`.
 pub fn evaluator(session: &zenoh::Session, cfg: &Config, assets: &std::path::Path) -> anyhow::Result<Cluster> {
-    Cluster::on_session(session, cfg.env_id()?, cfg.layout()?, std::time::Duration::from_secs_f64(cfg.task_timeout_s), Some(assets.to_path_buf()))
+    Cluster::on_session(
+        session,
+        cfg.env_id()?,
+        cfg.layout()?,
+        std::time::Duration::from_secs_f64(cfg.task_timeout_s),
+        Some(assets.to_path_buf()),
+    )
 }
 
 /// Marks an error that stopped a run that had started (exit status 1: resuming may be right),

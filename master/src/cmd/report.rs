@@ -36,7 +36,10 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
         let stale = r.evaluation.as_ref().is_none_or(|e| e.episodes != args.episodes || e.seed != args.seed);
         let has_policies = POLICIES.iter().any(|(_, f)| dir.join(f).is_file());
         if args.episodes > 0 && stale && !has_policies {
-            eprintln!("aerl report: {} holds no policy files to evaluate (only its metrics were kept); its unbiased returns stay empty", dir.display());
+            eprintln!(
+                "aerl report: {} holds no policy files to evaluate (only its metrics were kept); its unbiased returns stay empty",
+                dir.display()
+            );
         } else if args.episodes > 0 && stale {
             eprintln!("aerl report: evaluating the policies of {} ({} episodes each)", dir.display(), args.episodes);
             r.evaluation = Some(super::eval::evaluate_run(&dir, args.episodes, args.seed, &assets_dir(&args.assets)?)?);
@@ -46,10 +49,19 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
     let t = report::tables(&report::cells(&runs));
     let out = args.out.unwrap_or_else(|| args.runs[0].clone());
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    for (name, text) in [("report.md", &t.markdown), ("table2.csv", &t.table2), ("table3.csv", &t.table3), ("evaluated.csv", &t.evaluated)] {
+    for (name, text) in [
+        ("report.md", &t.markdown),
+        ("table2.csv", &t.table2),
+        ("table3.csv", &t.table3),
+        ("evaluated.csv", &t.evaluated),
+    ] {
         std::fs::write(out.join(name), text).with_context(|| format!("cannot write {}", out.join(name).display()))?;
     }
     print!("{}", t.markdown);
-    eprintln!("aerl report: {} runs; report.md, table2.csv, table3.csv, evaluated.csv in {}", runs.len(), out.display());
+    eprintln!(
+        "aerl report: {} runs; report.md, table2.csv, table3.csv, evaluated.csv in {}",
+        runs.len(),
+        out.display()
+    );
     Ok(())
 }

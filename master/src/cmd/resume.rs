@@ -26,7 +26,10 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
     let available = crate::outputs::checkpoint::list(&args.run_dir);
     let chosen = match &args.checkpoint {
         Some(c) => c.clone(),
-        None => available.first().cloned().with_context(|| format!("{} holds no checkpoint to resume from", args.run_dir.display()))?,
+        None => available
+            .first()
+            .cloned()
+            .with_context(|| format!("{} holds no checkpoint to resume from", args.run_dir.display()))?,
     };
     // The checkpoint is checked before anything starts (or writes into the run directory).
     let state = match crate::outputs::checkpoint::read::<crate::algo::trainer::TrainerState>(&chosen, hash) {
@@ -45,7 +48,9 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
                     args.run_dir.display(),
                     p.display()
                 )),
-                None => e.context(format!("cannot resume from {}, and no other checkpoint is intact", chosen.display())),
+                None => {
+                    e.context(format!("cannot resume from {}, and no other checkpoint is intact", chosen.display()))
+                }
             });
         }
     };
@@ -55,7 +60,12 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
     let (session, _workers) = start_session(&args.workers, &assets, &args.run_dir.join("workers"))?;
     let evaluator = evaluator(&session, &cfg, &assets)?;
     let mut trainer = Trainer::resume(device, evaluator, &args.run_dir, state, &chosen)?;
-    eprintln!("aerl resume: {} from generation {} -> {}", args.run_dir.display(), trainer.generation(), cfg.generations);
+    eprintln!(
+        "aerl resume: {} from generation {} -> {}",
+        args.run_dir.display(),
+        trainer.generation(),
+        cfg.generations
+    );
     let done = trainer.run(progress(cfg.generations, trainer.generation())).context(Failed)?;
     finish(done, &args.run_dir);
     Ok(())

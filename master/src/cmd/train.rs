@@ -71,7 +71,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let (session, _workers) = start_session(&args.workers, &assets, &run_dir.join("workers"))?;
     let evaluator = evaluator(&session, &cfg, &assets)?;
     let generations = cfg.generations;
-    eprintln!("aerl train: {} on {} (seed {}), {generations} generations -> {}", cfg.preset, cfg.env, cfg.seed, run_dir.display());
+    eprintln!(
+        "aerl train: {} on {} (seed {}), {generations} generations -> {}",
+        cfg.preset,
+        cfg.env,
+        cfg.seed,
+        run_dir.display()
+    );
     let mut trainer = Trainer::new(cfg, device, evaluator, Some(&run_dir))?;
     let done = trainer.run(progress(generations, 0)).context(Failed)?;
     finish(done, &run_dir);

@@ -111,7 +111,8 @@ where
     DB::ErrorType: 'static,
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing failed: {e:?}");
-    let all = |f: fn(&Series) -> &Vec<f64>| p.series.iter().flat_map(move |s| f(s).iter().cloned()).filter(|v| v.is_finite());
+    let all =
+        |f: fn(&Series) -> &Vec<f64>| p.series.iter().flat_map(move |s| f(s).iter().cloned()).filter(|v| v.is_finite());
     let (x0, x1) = (all(|s| &s.x).fold(f64::INFINITY, f64::min), all(|s| &s.x).fold(f64::NEG_INFINITY, f64::max));
     let (y0, y1) = (all(|s| &s.lo).fold(f64::INFINITY, f64::min), all(|s| &s.hi).fold(f64::NEG_INFINITY, f64::max));
     anyhow::ensure!(x0.is_finite() && y0.is_finite(), "nothing to draw in {:?}", p.title);
@@ -146,7 +147,12 @@ where
     for (i, s) in p.series.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         if s.lo != s.hi {
-            let ring: Vec<(f64, f64)> = s.x.iter().cloned().zip(s.hi.iter().cloned()).chain(s.x.iter().cloned().zip(s.lo.iter().cloned()).rev()).collect();
+            let ring: Vec<(f64, f64)> =
+                s.x.iter()
+                    .cloned()
+                    .zip(s.hi.iter().cloned())
+                    .chain(s.x.iter().cloned().zip(s.lo.iter().cloned()).rev())
+                    .collect();
             chart.draw_series(std::iter::once(Polygon::new(ring, color.mix(0.2).filled()))).map_err(err)?;
         }
         chart
@@ -170,7 +176,12 @@ where
 fn figure(out: &Path, panels: &[Panel], cols: usize) -> anyhow::Result<()> {
     let rows = panels.len().div_ceil(cols);
     let size = (640 * cols as u32, 420 * rows as u32);
-    fn render<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, panels: &[Panel], rows: usize, cols: usize) -> anyhow::Result<()>
+    fn render<DB: DrawingBackend>(
+        root: DrawingArea<DB, Shift>,
+        panels: &[Panel],
+        rows: usize,
+        cols: usize,
+    ) -> anyhow::Result<()>
     where
         DB::ErrorType: 'static,
     {
@@ -181,9 +192,11 @@ fn figure(out: &Path, panels: &[Panel], cols: usize) -> anyhow::Result<()> {
         root.present().map_err(|e| anyhow::anyhow!("cannot write the figure: {e:?}"))
     }
     let png = out.with_extension("png");
-    render(BitMapBackend::new(&png, size).into_drawing_area(), panels, rows, cols).with_context(|| format!("{}", png.display()))?;
+    render(BitMapBackend::new(&png, size).into_drawing_area(), panels, rows, cols)
+        .with_context(|| format!("{}", png.display()))?;
     let svg = out.with_extension("svg");
-    render(SVGBackend::new(&svg, size).into_drawing_area(), panels, rows, cols).with_context(|| format!("{}", svg.display()))?;
+    render(SVGBackend::new(&svg, size).into_drawing_area(), panels, rows, cols)
+        .with_context(|| format!("{}", svg.display()))?;
     Ok(())
 }
 
@@ -208,10 +221,17 @@ impl RunCurves {
     fn kind_curve(&self, kind: &str, stat: fn(&mut [f64]) -> f64) -> (Vec<f64>, Vec<f64>) {
         let mut out = (Vec::new(), Vec::new());
         for r in &self.rows {
-            let (Some(fit), Some(kinds)) = (r.get("fitness").and_then(|v| v.as_array()), r.get("kinds").and_then(|v| v.as_array())) else {
+            let (Some(fit), Some(kinds)) =
+                (r.get("fitness").and_then(|v| v.as_array()), r.get("kinds").and_then(|v| v.as_array()))
+            else {
                 continue;
             };
-            let mut of: Vec<f64> = fit.iter().zip(kinds).filter(|(_, k)| k.as_str() == Some(kind)).filter_map(|(f, _)| f.as_f64()).collect();
+            let mut of: Vec<f64> = fit
+                .iter()
+                .zip(kinds)
+                .filter(|(_, k)| k.as_str() == Some(kind))
+                .filter_map(|(f, _)| f.as_f64())
+                .collect();
             if let (false, Ok(g)) = (of.is_empty(), field(r, "generation")) {
                 out.0.push(g);
                 out.1.push(stat(&mut of));
@@ -254,7 +274,12 @@ fn kinds_panel(title: &str, rs: &[RunCurves]) -> Option<Panel> {
         add(format!("{name} median"), labelled.iter().map(|r| r.kind_curve(kind, median)).collect());
     }
     add("ES mean (unmutated)".into(), labelled.iter().map(|r| r.mean_returns()).collect());
-    (!series.is_empty()).then(|| Panel { title: format!("{title}: fitness by kind"), x_label: "generation".into(), y_label: "return".into(), series })
+    (!series.is_empty()).then(|| Panel {
+        title: format!("{title}: fitness by kind"),
+        x_label: "generation".into(),
+        y_label: "return".into(),
+        series,
+    })
 }
 
 /// Writes every figure of `runs` into `out_dir`; returns the files written.
@@ -268,7 +293,9 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         anyhow::ensure!(!rows.is_empty(), "{} has no metrics rows yet", dir.display());
         groups.entry((cfg.env.clone(), cfg.preset.clone())).or_default().push(RunCurves { cfg, rows });
     }
-    let label = |rs: &[RunCurves]| format!("{} {} ({} seed{})", rs[0].cfg.preset, rs[0].cfg.env, rs.len(), if rs.len() == 1 { "" } else { "s" });
+    let label = |rs: &[RunCurves]| {
+        format!("{} {} ({} seed{})", rs[0].cfg.preset, rs[0].cfg.env, rs.len(), if rs.len() == 1 { "" } else { "s" })
+    };
     let curves = |rs: &[RunCurves], x: &str, y: &str| -> anyhow::Result<Vec<(Vec<f64>, Vec<f64>)>> {
         rs.iter().map(|r| Ok((r.column(x)?, r.column(y)?))).collect()
     };
@@ -292,7 +319,12 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
                 }
             }
             if !series.is_empty() {
-                panels.push(Panel { title: format!("{env}: best return"), x_label: x_label.into(), y_label: "return".into(), series });
+                panels.push(Panel {
+                    title: format!("{env}: best return"),
+                    x_label: x_label.into(),
+                    y_label: "return".into(),
+                    series,
+                });
             }
         }
         if panels.is_empty() {
@@ -303,7 +335,9 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         written.extend([out.with_extension("png"), out.with_extension("svg")]);
     }
     // Per generation: the population (Fig. 6) and the adaptive quantities.
-    let per_gen = |rs: &[RunCurves], y: &str, label: String| -> anyhow::Result<Series> { Ok(band(label, &curves(rs, "generation", y)?)) };
+    let per_gen = |rs: &[RunCurves], y: &str, label: String| -> anyhow::Result<Series> {
+        Ok(band(label, &curves(rs, "generation", y)?))
+    };
     let mut population = Vec::new();
     let mut kinds = Vec::new();
     let mut adaptive = Vec::new();
@@ -313,10 +347,14 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
             // `sac` has no population: its fitness is the actor's evaluation episodes.
         } else {
             population.push(Panel {
-            title: format!("{title}: population"),
-            x_label: "generation".into(),
-            y_label: "fitness".into(),
-                series: vec![per_gen(rs, "best_fitness", "best".into())?, per_gen(rs, "mean_fitness", "mean".into())?, per_gen(rs, "worst_fitness", "worst".into())?],
+                title: format!("{title}: population"),
+                x_label: "generation".into(),
+                y_label: "fitness".into(),
+                series: vec![
+                    per_gen(rs, "best_fitness", "best".into())?,
+                    per_gen(rs, "mean_fitness", "mean".into())?,
+                    per_gen(rs, "worst_fitness", "worst".into())?,
+                ],
             });
             kinds.extend(kinds_panel(&title, rs));
         }
@@ -324,7 +362,12 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
             let series = vec![per_gen(rs, key, name.into())?];
             // A quantity the preset does not have, or that never moved (N_RL of esac), gets no panel.
             if !flat(&series) {
-                adaptive.push(Panel { title: format!("{title}: {name}"), x_label: "generation".into(), y_label: name.into(), series });
+                adaptive.push(Panel {
+                    title: format!("{title}: {name}"),
+                    x_label: "generation".into(),
+                    y_label: name.into(),
+                    series,
+                });
             }
         }
     }
@@ -335,6 +378,93 @@ pub fn plot(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
         let out = out_dir.join(name);
         figure(&out, &panels, cols)?;
         written.extend([out.with_extension("png"), out.with_extension("svg")]);
+    }
+    Ok(written)
+}
+
+/// Parameter diversity (paper Fig. 7, 8): the t-SNE embedding of every first-layer snapshot of
+/// each run, coloured by kind of individual, as `diversity-RUN.png` and `.svg` in `out_dir`.
+pub fn diversity(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    load_font()?;
+    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let mut written = Vec::new();
+    for dir in runs {
+        let mut snaps = crate::outputs::diversity::read(dir)?;
+        anyhow::ensure!(
+            snaps.len() >= 2,
+            "{} has no diversity snapshots (they are written every diversity_every generations)",
+            dir.display()
+        );
+        // t-SNE is O(n^2): keep at most 1,500 points, evenly.
+        if snaps.len() > 1500 {
+            let step = snaps.len() as f64 / 1500.0;
+            snaps = (0..1500).map(|k| snaps[(k as f64 * step) as usize].clone()).collect();
+        }
+        let x: Vec<Vec<f32>> = snaps.iter().map(|s| s.fc1.clone()).collect();
+        let y = crate::figures::tsne::tsne(&x, 30.0, 750, 0);
+        let name = dir.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned());
+        let out = out_dir.join(format!("diversity-{name}"));
+        let title = format!(
+            "{name}: t-SNE of first-layer parameters, generations {}-{}",
+            snaps[0].generation,
+            snaps.last().unwrap().generation
+        );
+        fn render<DB: DrawingBackend>(
+            root: DrawingArea<DB, Shift>,
+            title: &str,
+            snaps: &[crate::outputs::diversity::Snapshot],
+            y: &[[f64; 2]],
+        ) -> anyhow::Result<()>
+        where
+            DB::ErrorType: 'static,
+        {
+            let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing failed: {e:?}");
+            root.fill(&WHITE).map_err(err)?;
+            let (x0, x1) = (
+                y.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min),
+                y.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max),
+            );
+            let (y0, y1) = (
+                y.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min),
+                y.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max),
+            );
+            let mut chart = ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 16))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(40)
+                .build_cartesian_2d(x0..x1.max(x0 + 1e-9), y0..y1.max(y0 + 1e-9))
+                .map_err(err)?;
+            chart.configure_mesh().label_style(("sans-serif", 11)).draw().map_err(err)?;
+            for (i, kind) in ["es", "cx", "rl"].into_iter().enumerate() {
+                let color = Palette99::pick(i).to_rgba();
+                let pts: Vec<(f64, f64)> =
+                    snaps.iter().zip(y).filter(|(s, _)| s.kind == kind).map(|(_, p)| (p[0], p[1])).collect();
+                if pts.is_empty() {
+                    continue;
+                }
+                chart
+                    .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, color.filled())))
+                    .map_err(err)?
+                    .label(kind)
+                    .legend(move |(x, y)| Circle::new((x + 6, y), 4, color.filled()));
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 12))
+                .draw()
+                .map_err(err)?;
+            root.present().map_err(|e| anyhow::anyhow!("cannot write the figure: {e:?}"))
+        }
+        let png = out.with_extension("png");
+        render(BitMapBackend::new(&png, (800, 640)).into_drawing_area(), &title, &snaps, &y)
+            .with_context(|| format!("{}", png.display()))?;
+        let svg = out.with_extension("svg");
+        render(SVGBackend::new(&svg, (800, 640)).into_drawing_area(), &title, &snaps, &y)
+            .with_context(|| format!("{}", svg.display()))?;
+        written.extend([png, svg]);
     }
     Ok(written)
 }
@@ -369,7 +499,10 @@ mod tests {
         assert_eq!(run.kind_curve("es", median), (vec![0.0], vec![3.5]));
         assert_eq!(run.kind_curve("cx", best), (vec![], vec![]));
         assert_eq!(run.mean_returns(), (vec![0.0], vec![2.5]));
-        let old = RunCurves { cfg: Config::preset("aesac").unwrap(), rows: vec![serde_json::from_str(r#"{"generation": 0, "fitness": [1]}"#).unwrap()] };
+        let old = RunCurves {
+            cfg: Config::preset("aesac").unwrap(),
+            rows: vec![serde_json::from_str(r#"{"generation": 0, "fitness": [1]}"#).unwrap()],
+        };
         assert!(!old.has_kinds());
         assert!(kinds_panel("old", &[old]).is_none(), "a run without kinds gets no kinds panel");
     }
@@ -386,63 +519,4 @@ mod tests {
         assert_eq!(si(12_500.0), "12.5k");
         assert_eq!(si(100_000.0), "100k");
     }
-}
-
-/// Parameter diversity (paper Fig. 7, 8): the t-SNE embedding of every first-layer snapshot of
-/// each run, coloured by kind of individual, as `diversity-RUN.png` and `.svg` in `out_dir`.
-pub fn diversity(runs: &[PathBuf], out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    load_font()?;
-    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
-    let mut written = Vec::new();
-    for dir in runs {
-        let mut snaps = crate::outputs::diversity::read(dir)?;
-        anyhow::ensure!(snaps.len() >= 2, "{} has no diversity snapshots (they are written every diversity_every generations)", dir.display());
-        // t-SNE is O(n^2): keep at most 1,500 points, evenly.
-        if snaps.len() > 1500 {
-            let step = snaps.len() as f64 / 1500.0;
-            snaps = (0..1500).map(|k| snaps[(k as f64 * step) as usize].clone()).collect();
-        }
-        let x: Vec<Vec<f32>> = snaps.iter().map(|s| s.fc1.clone()).collect();
-        let y = crate::figures::tsne::tsne(&x, 30.0, 750, 0);
-        let name = dir.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned());
-        let out = out_dir.join(format!("diversity-{name}"));
-        let title = format!("{name}: t-SNE of first-layer parameters, generations {}-{}", snaps[0].generation, snaps.last().unwrap().generation);
-        fn render<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, snaps: &[crate::outputs::diversity::Snapshot], y: &[[f64; 2]]) -> anyhow::Result<()>
-        where
-            DB::ErrorType: 'static,
-        {
-            let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing failed: {e:?}");
-            root.fill(&WHITE).map_err(err)?;
-            let (x0, x1) = (y.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min), y.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max));
-            let (y0, y1) = (y.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min), y.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max));
-            let mut chart = ChartBuilder::on(&root)
-                .caption(title, ("sans-serif", 16))
-                .margin(10)
-                .x_label_area_size(30)
-                .y_label_area_size(40)
-                .build_cartesian_2d(x0..x1.max(x0 + 1e-9), y0..y1.max(y0 + 1e-9))
-                .map_err(err)?;
-            chart.configure_mesh().label_style(("sans-serif", 11)).draw().map_err(err)?;
-            for (i, kind) in ["es", "cx", "rl"].into_iter().enumerate() {
-                let color = Palette99::pick(i).to_rgba();
-                let pts: Vec<(f64, f64)> = snaps.iter().zip(y).filter(|(s, _)| s.kind == kind).map(|(_, p)| (p[0], p[1])).collect();
-                if pts.is_empty() {
-                    continue;
-                }
-                chart
-                    .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, color.filled())))
-                    .map_err(err)?
-                    .label(kind)
-                    .legend(move |(x, y)| Circle::new((x + 6, y), 4, color.filled()));
-            }
-            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(err)?;
-            root.present().map_err(|e| anyhow::anyhow!("cannot write the figure: {e:?}"))
-        }
-        let png = out.with_extension("png");
-        render(BitMapBackend::new(&png, (800, 640)).into_drawing_area(), &title, &snaps, &y).with_context(|| format!("{}", png.display()))?;
-        let svg = out.with_extension("svg");
-        render(SVGBackend::new(&svg, (800, 640)).into_drawing_area(), &title, &snaps, &y).with_context(|| format!("{}", svg.display()))?;
-        written.extend([png, svg]);
-    }
-    Ok(written)
 }

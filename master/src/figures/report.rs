@@ -155,7 +155,9 @@ pub fn tables(cells: &[Cell]) -> Tables {
     for env in &envs {
         let row: Vec<String> = presets
             .iter()
-            .map(|p| get(env, p).map_or("".into(), |c| format!("{:.1} [{:.1}, {:.1}] ({})", c.mean, c.min, c.max, c.seeds)))
+            .map(|p| {
+                get(env, p).map_or("".into(), |c| format!("{:.1} [{:.1}, {:.1}] ({})", c.mean, c.min, c.max, c.seeds))
+            })
             .collect();
         writeln!(md, "| {env} | {} |", row.join(" | ")).unwrap();
     }
@@ -163,7 +165,9 @@ pub fn tables(cells: &[Cell]) -> Tables {
     writeln!(md, "| task | preset | seeds | wall time (s) | env steps | SAC updates | time / esac | steps / esac | updates / esac |").unwrap();
     writeln!(md, "|---|---|---|---|---|---|---|---|---|").unwrap();
     let mut t2 = String::from("task,preset,seeds,min,max,mean\n");
-    let mut t3 = String::from("task,preset,seeds,wall_time_s,env_steps,sac_updates,time_ratio_esac,steps_ratio_esac,updates_ratio_esac\n");
+    let mut t3 = String::from(
+        "task,preset,seeds,wall_time_s,env_steps,sac_updates,time_ratio_esac,steps_ratio_esac,updates_ratio_esac\n",
+    );
     for c in cells {
         let esac = get(&c.env, "esac");
         let (rt, rs, ru) = (
@@ -178,22 +182,39 @@ pub fn tables(cells: &[Cell]) -> Tables {
         )
         .unwrap();
         writeln!(t2, "{},{},{},{},{},{}", c.env, c.preset, c.seeds, c.min, c.max, c.mean).unwrap();
-        writeln!(t3, "{},{},{},{},{},{},{rt},{rs},{ru}", c.env, c.preset, c.seeds, c.wall_time_s, c.env_steps, c.sac_updates).unwrap();
+        writeln!(
+            t3,
+            "{},{},{},{},{},{},{rt},{rs},{ru}",
+            c.env, c.preset, c.seeds, c.wall_time_s, c.env_steps, c.sac_updates
+        )
+        .unwrap();
     }
-    let names = [("actor", "SAC actor"), ("mean", "ES mean"), ("best", "best individual"), ("final", "final individual")];
+    let names =
+        [("actor", "SAC actor"), ("mean", "ES mean"), ("best", "best individual"), ("final", "final individual")];
     writeln!(
         md,
         "\nUnbiased returns: each run's policies over fresh episodes (`eval.json`), mean [min, max] over seeds, \
          with the paper's figure (last generation's best single episode) beside them\n"
     )
     .unwrap();
-    writeln!(md, "| task | preset | seeds | env steps | SAC updates | last-gen best | {} |", names.map(|n| n.1).join(" | ")).unwrap();
+    writeln!(
+        md,
+        "| task | preset | seeds | env steps | SAC updates | last-gen best | {} |",
+        names.map(|n| n.1).join(" | ")
+    )
+    .unwrap();
     writeln!(md, "|---|---|---|---|---|---|{}", "---|".repeat(names.len())).unwrap();
-    let mut te = String::from("task,preset,seeds,env_steps,sac_updates,last_gen_best_mean,policy,evaluated_seeds,min,max,mean\n");
+    let mut te = String::from(
+        "task,preset,seeds,env_steps,sac_updates,last_gen_best_mean,policy,evaluated_seeds,min,max,mean\n",
+    );
     for c in cells {
         let cols: Vec<String> = names
             .iter()
-            .map(|(k, _)| c.evaluated.get(*k).map_or(String::new(), |(min, max, mean, n)| format!("{mean:.1} [{min:.1}, {max:.1}] ({n})")))
+            .map(|(k, _)| {
+                c.evaluated
+                    .get(*k)
+                    .map_or(String::new(), |(min, max, mean, n)| format!("{mean:.1} [{min:.1}, {max:.1}] ({n})"))
+            })
             .collect();
         writeln!(
             md,
@@ -210,7 +231,12 @@ pub fn tables(cells: &[Cell]) -> Tables {
         )
         .unwrap();
         for (k, (min, max, mean, n)) in &c.evaluated {
-            writeln!(te, "{},{},{},{},{},{},{k},{n},{min},{max},{mean}", c.env, c.preset, c.seeds, c.env_steps, c.sac_updates, c.mean).unwrap();
+            writeln!(
+                te,
+                "{},{},{},{},{},{},{k},{n},{min},{max},{mean}",
+                c.env, c.preset, c.seeds, c.env_steps, c.sac_updates, c.mean
+            )
+            .unwrap();
         }
     }
     Tables { markdown: md, table2: t2, table3: t3, evaluated: te }
@@ -219,7 +245,15 @@ pub fn tables(cells: &[Cell]) -> Tables {
 /// A count with an SI suffix: `950`, `12.5k`, `1.1M`.
 pub fn si(v: f64) -> String {
     let a = v.abs();
-    let (x, suffix) = if a >= 1e9 { (v / 1e9, "G") } else if a >= 1e6 { (v / 1e6, "M") } else if a >= 1e3 { (v / 1e3, "k") } else { (v, "") };
+    let (x, suffix) = if a >= 1e9 {
+        (v / 1e9, "G")
+    } else if a >= 1e6 {
+        (v / 1e6, "M")
+    } else if a >= 1e3 {
+        (v / 1e3, "k")
+    } else {
+        (v, "")
+    };
     let text = if suffix.is_empty() || x.abs() >= 100.0 { format!("{x:.0}") } else { format!("{x:.1}") };
     format!("{}{suffix}", text.strip_suffix(".0").unwrap_or(&text))
 }

@@ -36,10 +36,10 @@ fn row_affinities(d: &[f64], n: usize, i: usize, perplexity: f64, out: &mut [f64
         }
         let sum = sum.max(1e-300);
         let mut h = 0.0;
-        for j in 0..n {
-            out[j] /= sum;
-            if out[j] > 1e-300 {
-                h -= out[j] * out[j].ln();
+        for p in out.iter_mut().take(n) {
+            *p /= sum;
+            if *p > 1e-300 {
+                h -= *p * p.ln();
             }
         }
         if (h - target).abs() < 1e-5 {
@@ -102,7 +102,11 @@ pub fn tsne(x: &[Vec<f32>], perplexity: f64, iterations: usize, seed: u64) -> Ve
                 g[1] += m * (y[i][1] - y[j][1]);
             }
             for k in 0..2 {
-                gains[i][k] = if (g[k] > 0.0) != (velocity[i][k] > 0.0) { gains[i][k] + 0.2 } else { (gains[i][k] * 0.8).max(0.01) };
+                gains[i][k] = if (g[k] > 0.0) != (velocity[i][k] > 0.0) {
+                    gains[i][k] + 0.2
+                } else {
+                    (gains[i][k] * 0.8).max(0.01)
+                };
                 velocity[i][k] = momentum * velocity[i][k] - learning_rate * gains[i][k] * g[k];
             }
         }
@@ -126,7 +130,11 @@ mod tests {
         let mut x = Vec::new();
         for c in 0..3 {
             for _ in 0..20 {
-                x.push((0..50).map(|k| (if k % 3 == c { 10.0 } else { 0.0 }) + rng.standard_normal() as f32).collect::<Vec<f32>>());
+                x.push(
+                    (0..50)
+                        .map(|k| (if k % 3 == c { 10.0 } else { 0.0 }) + rng.standard_normal() as f32)
+                        .collect::<Vec<f32>>(),
+                );
             }
         }
         let y = tsne(&x, 10.0, 500, 1);
@@ -138,7 +146,10 @@ mod tests {
         for (i, p) in y.iter().enumerate() {
             let dist = |c: &[f64; 2]| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2);
             let own = i / 20;
-            assert!((0..3).filter(|&c| c != own).all(|c| dist(&cs[own]) < dist(&cs[c])), "point {i} is nearer another cluster");
+            assert!(
+                (0..3).filter(|&c| c != own).all(|c| dist(&cs[own]) < dist(&cs[c])),
+                "point {i} is nearer another cluster"
+            );
         }
     }
 }

@@ -27,7 +27,9 @@ pub enum CheckpointError {
     Truncated { path: PathBuf, got: usize, want: usize },
     #[error("{path}: checkpoint format {got}, this build reads {FORMAT_VERSION}")]
     Version { path: PathBuf, got: u32 },
-    #[error("{path}: written for another configuration (config hash {got:016x}, this run's config.toml hashes to {want:016x})")]
+    #[error(
+        "{path}: written for another configuration (config hash {got:016x}, this run's config.toml hashes to {want:016x})"
+    )]
     ConfigMismatch { path: PathBuf, got: u64, want: u64 },
     #[error("{path}: corrupt: the payload's checksum does not match")]
     Corrupt { path: PathBuf },
@@ -62,7 +64,7 @@ pub fn list(dir: &Path) -> Vec<PathBuf> {
             Some((g, e.path()))
         })
         .collect();
-    found.sort_by(|a, b| b.0.cmp(&a.0));
+    found.sort_by_key(|&(g, _)| std::cmp::Reverse(g));
     found.into_iter().map(|(_, p)| p).collect()
 }
 
@@ -129,14 +131,20 @@ mod tests {
             write(&dir, g, 7, &vec![g; 1000]).unwrap();
         }
         let kept = list(&dir);
-        assert_eq!(kept.iter().map(|p| p.file_name().unwrap().to_str().unwrap().to_string()).collect::<Vec<_>>(), vec![file_name(4), file_name(3)]);
+        assert_eq!(
+            kept.iter().map(|p| p.file_name().unwrap().to_str().unwrap().to_string()).collect::<Vec<_>>(),
+            vec![file_name(4), file_name(3)]
+        );
         assert_eq!(read::<Vec<u64>>(&kept[0], 7).unwrap(), vec![4; 1000]);
         assert!(matches!(read::<Vec<u64>>(&kept[0], 8), Err(CheckpointError::ConfigMismatch { .. })));
         let mut bytes = std::fs::read(&kept[0]).unwrap();
         bytes[HEADER + 10] ^= 0x40;
         std::fs::write(&kept[0], &bytes).unwrap();
         let e = read::<Vec<u64>>(&kept[0], 7).unwrap_err();
-        assert!(matches!(e, CheckpointError::Corrupt { .. }) && e.to_string().contains("checkpoint-00000004.ckpt"), "{e}");
+        assert!(
+            matches!(e, CheckpointError::Corrupt { .. }) && e.to_string().contains("checkpoint-00000004.ckpt"),
+            "{e}"
+        );
         std::fs::write(&kept[0], &bytes[..bytes.len() / 2]).unwrap();
         assert!(matches!(read::<Vec<u64>>(&kept[0], 7), Err(CheckpointError::Truncated { .. })));
         std::fs::write(&kept[0], b"AERL").unwrap();

@@ -25,13 +25,18 @@ pub fn write(run_dir: &Path, generation: u64, kinds: &[Kind], fc1: &[Vec<f32>]) 
     let dir = run_dir.join("diversity");
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let width = fc1.first().map_or(0, Vec::len);
-    anyhow::ensure!(kinds.len() == fc1.len() && fc1.iter().all(|r| r.len() == width), "diversity snapshot rows of unequal shapes");
+    anyhow::ensure!(
+        kinds.len() == fc1.len() && fc1.iter().all(|r| r.len() == width),
+        "diversity snapshot rows of unequal shapes"
+    );
     let bytes: Vec<u8> = fc1.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
     let view = TensorView::new(Dtype::F32, vec![fc1.len(), width], &bytes).expect("shape matches data");
     let kinds: Vec<&str> = kinds.iter().map(|&k| k.label()).collect();
-    let meta: HashMap<String, String> = [("kinds".to_string(), kinds.join(",")), ("generation".to_string(), generation.to_string())].into();
+    let meta: HashMap<String, String> =
+        [("kinds".to_string(), kinds.join(",")), ("generation".to_string(), generation.to_string())].into();
     let path = dir.join(format!("gen-{generation:08}.safetensors"));
-    serialize_to_file([("fc1".to_string(), view)], &Some(meta), &path).with_context(|| format!("cannot write {}", path.display()))?;
+    serialize_to_file([("fc1".to_string(), view)], &Some(meta), &path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(path)
 }
 
@@ -39,7 +44,10 @@ pub fn write(run_dir: &Path, generation: u64, kinds: &[Kind], fc1: &[Vec<f32>]) 
 pub fn read(run_dir: &Path) -> anyhow::Result<Vec<Snapshot>> {
     let dir = run_dir.join("diversity");
     let mut files: Vec<PathBuf> = match std::fs::read_dir(&dir) {
-        Ok(rd) => rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "safetensors")).collect(),
+        Ok(rd) => rd
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "safetensors"))
+            .collect(),
         Err(_) => Vec::new(),
     };
     files.sort();
@@ -49,10 +57,15 @@ pub fn read(run_dir: &Path) -> anyhow::Result<Vec<Snapshot>> {
         let bad = |what: &str| anyhow::anyhow!("{} is not a diversity snapshot: {what}", f.display());
         let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|_| bad("not safetensors"))?;
         let info = meta.metadata().clone().ok_or_else(|| bad("no metadata"))?;
-        let generation: u64 = info.get("generation").and_then(|g| g.parse().ok()).ok_or_else(|| bad("no generation"))?;
+        let generation: u64 =
+            info.get("generation").and_then(|g| g.parse().ok()).ok_or_else(|| bad("no generation"))?;
         // Snapshots written before the kinds had their short labels say `crossover`.
-        let kinds: Vec<String> =
-            info.get("kinds").ok_or_else(|| bad("no kinds"))?.split(',').map(|k| if k == "crossover" { "cx" } else { k }.to_string()).collect();
+        let kinds: Vec<String> = info
+            .get("kinds")
+            .ok_or_else(|| bad("no kinds"))?
+            .split(',')
+            .map(|k| if k == "crossover" { "cx" } else { k }.to_string())
+            .collect();
         let st = SafeTensors::deserialize(&bytes).map_err(|_| bad("unreadable tensors"))?;
         let t = st.tensor("fc1").map_err(|_| bad("no fc1 tensor"))?;
         let shape = t.shape().to_vec();

@@ -61,7 +61,9 @@ pub const FILE: &str = "eval.json";
 pub fn read(run_dir: &Path) -> anyhow::Result<Option<RunEvaluation>> {
     let path = run_dir.join(FILE);
     match std::fs::read_to_string(&path) {
-        Ok(text) => serde_json::from_str(&text).map(Some).with_context(|| format!("{} is not an AERL evaluation", path.display())),
+        Ok(text) => serde_json::from_str(&text)
+            .map(Some)
+            .with_context(|| format!("{} is not an AERL evaluation", path.display())),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
         Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
     }

@@ -15,7 +15,6 @@ use serde::Serialize;
 use serde_json::Value;
 use syntaxdot_summary::SummaryWriter;
 
-
 /// Fields of a [`Row`] that depend on where and when rollouts ran (clock, workers, wire), not
 /// on the algorithm: two runs of one config agree on every other field, bit for bit.
 pub const RUNTIME_FIELDS: [&str; 14] = [
@@ -207,20 +206,23 @@ impl Metrics {
         self.jsonl.flush()?;
 
         // A null field (the ES mean's return where it was not evaluated) is a scalar column with empty cells.
-        let columns = self
-            .csv_columns
-            .get_or_insert_with(|| row.iter().filter(|(_, v)| v.is_null() || scalar(v).is_some()).map(|(k, _)| k.clone()).collect());
+        let columns = self.csv_columns.get_or_insert_with(|| {
+            row.iter().filter(|(_, v)| v.is_null() || scalar(v).is_some()).map(|(k, _)| k.clone()).collect()
+        });
         if self.csv.get_ref().metadata()?.len() == 0 && self.csv.buffer().is_empty() {
             writeln!(self.csv, "{}", columns.join(","))?;
         }
-        let cells: Vec<String> = columns.iter().map(|k| row.get(k).and_then(scalar).map_or(String::new(), |v| v.to_string())).collect();
+        let cells: Vec<String> =
+            columns.iter().map(|k| row.get(k).and_then(scalar).map_or(String::new(), |v| v.to_string())).collect();
         writeln!(self.csv, "{}", cells.join(","))?;
         self.csv.flush()?;
 
         let step = row.get("generation").and_then(Value::as_i64).context("a metrics row without its generation")?;
         for (tag, field) in TENSORBOARD_TAGS {
             if let Some(v) = row.get(field).and_then(scalar) {
-                self.tensorboard.write_scalar(tag, step, v as f32).context("cannot write the TensorBoard event file")?;
+                self.tensorboard
+                    .write_scalar(tag, step, v as f32)
+                    .context("cannot write the TensorBoard event file")?;
             }
         }
         Ok(())

@@ -19,7 +19,8 @@ use crate::config::Config;
 /// The run's resolved config (`config.toml` in `run_dir`) and its hash.
 pub fn run_config(run_dir: &Path) -> anyhow::Result<(Config, u64)> {
     let path = run_dir.join("config.toml");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("{} has no config.toml: not a run directory", run_dir.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("{} has no config.toml: not a run directory", run_dir.display()))?;
     let cfg = Config::from_file(&path)?;
     Ok((cfg, checkpoint::fnv1a(text.as_bytes())))
 }

@@ -15,14 +15,20 @@ pub const POLICY_FILE_VERSION: &str = "1";
 
 /// Writes `individual` for the environment `env` to `path`.
 pub fn write(path: &Path, layout: PolicyLayout, individual: &[f32], env: EnvId) -> anyhow::Result<()> {
-    anyhow::ensure!(individual.len() == layout.individual_len(), "policy of {} values, layout takes {}", individual.len(), layout.individual_len());
+    anyhow::ensure!(
+        individual.len() == layout.individual_len(),
+        "policy of {} values, layout takes {}",
+        individual.len(),
+        layout.individual_len()
+    );
     let bytes: Vec<u8> = individual.iter().flat_map(|v| v.to_le_bytes()).collect();
     let tensors: Vec<(String, TensorView<'_>)> = layout
         .tensors(false)
         .into_iter()
         .map(|(name, shape, offset)| {
             let n: usize = shape.iter().product();
-            let view = TensorView::new(Dtype::F32, shape, &bytes[4 * offset..4 * (offset + n)]).expect("shape matches data");
+            let view =
+                TensorView::new(Dtype::F32, shape, &bytes[4 * offset..4 * (offset + n)]).expect("shape matches data");
             (name.to_string(), view)
         })
         .collect();
@@ -37,7 +43,8 @@ pub fn write(path: &Path, layout: PolicyLayout, individual: &[f32], env: EnvId) 
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    let bytes = serialize(tensors, &Some(metadata)).map_err(|e| anyhow::anyhow!("cannot encode policy {}: {e:?}", path.display()))?;
+    let bytes = serialize(tensors, &Some(metadata))
+        .map_err(|e| anyhow::anyhow!("cannot encode policy {}: {e:?}", path.display()))?;
     super::write_atomic(path, &bytes)
 }
 
@@ -62,7 +69,11 @@ pub fn read(path: &Path) -> anyhow::Result<PolicyFile> {
     }
     // Files written before the key was `env` name it `task`.
     let env: EnvId = get("env").or_else(|_| get("task"))?.parse().map_err(|e| bad(format!("{e}")))?;
-    let hidden: Vec<usize> = get("hidden")?.split(',').map(|h| h.trim().parse()).collect::<Result<_, _>>().map_err(|e| bad(format!("hidden: {e}")))?;
+    let hidden: Vec<usize> = get("hidden")?
+        .split(',')
+        .map(|h| h.trim().parse())
+        .collect::<Result<_, _>>()
+        .map_err(|e| bad(format!("hidden: {e}")))?;
     if hidden.len() != 2 {
         return Err(bad(format!("hidden must hold two widths, got {hidden:?}")));
     }

@@ -19,10 +19,11 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use aerl_proto::PROTOCOL_VERSION;
+use aerl_proto::codec::CodecError;
 use aerl_proto::keys::{self, WorkerAd};
 use aerl_proto::layout::PolicyLayout;
-use aerl_proto::messages::{self, Blob, BlobId, Outcome, TaskResult, TaskSpec};
-use aerl_worker::{Rollout, EnvId, envs::env_set_id};
+use aerl_proto::messages::{self, Blob, BlobId, Outcome, TaskResult, TaskSpec, WireError};
+use aerl_worker::{EnvId, Rollout, envs::env_set_id};
 use anyhow::Context;
 use tracing::{debug, info, warn};
 use zenoh::qos::CongestionControl;
@@ -46,7 +47,11 @@ enum Event {
     Liveliness(SampleKind, String),
     /// A message on the run's result keys.
     Result(String, Vec<u8>),
-    Submit { batch: u64, specs: Vec<TaskSpec>, done: Sender<anyhow::Result<Vec<Rollout>>> },
+    Submit {
+        batch: u64,
+        specs: Vec<TaskSpec>,
+        done: Sender<anyhow::Result<Vec<Rollout>>>,
+    },
     /// The learner ran the batch itself: forget its tasks.
     Cancel(u64),
     Stop,
@@ -125,16 +130,25 @@ pub struct Cluster {
     /// The MJCF assets, for the episodes the learner runs itself when it stops with no worker.
     assets: Option<PathBuf>,
     /// Submitted batches: where their results come, and their tasks.
-    waiting: HashMap<u64, (Receiver<anyhow::Result<Vec<Rollout>>>, Vec<EvalTask>)>,
+    waiting: HashMap<u64, Waiting>,
     next_batch: u64,
     next_task: u64,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
+/// A submitted batch: where its results come, and its tasks.
+type Waiting = (Receiver<anyhow::Result<Vec<Rollout>>>, Vec<EvalTask>);
+
 impl Cluster {
     /// Opens the learner's session with `zenoh` and starts serving; rollouts are of `env` with
     /// policies of `layout`; a task unanswered after `task_timeout` goes to another worker.
-    pub fn new(zenoh: zenoh::Config, env: EnvId, layout: PolicyLayout, task_timeout: Duration, assets: Option<PathBuf>) -> anyhow::Result<Self> {
+    pub fn new(
+        zenoh: zenoh::Config,
+        env: EnvId,
+        layout: PolicyLayout,
+        task_timeout: Duration,
+        assets: Option<PathBuf>,
+    ) -> anyhow::Result<Self> {
         let session = open(zenoh)?;
         let mut c = Cluster::on_session(&session, env, layout, task_timeout, assets)?;
         c.owns_session = true;
@@ -144,7 +158,13 @@ impl Cluster {
     /// An evaluator of its own run on an open `session` (several runs may share one session and
     /// its workers: an experiment grid). With `assets`, a learner told to stop while no worker is
     /// connected finishes the generation in flight on its own cores (see [`Evaluator::collect`]).
-    pub fn on_session(session: &Session, env: EnvId, layout: PolicyLayout, task_timeout: Duration, assets: Option<PathBuf>) -> anyhow::Result<Self> {
+    pub fn on_session(
+        session: &Session,
+        env: EnvId,
+        layout: PolicyLayout,
+        task_timeout: Duration,
+        assets: Option<PathBuf>,
+    ) -> anyhow::Result<Self> {
         let session = session.clone();
         let run = aerl_worker::session::fresh_id('r');
         let shared = Arc::new(Shared { counters: Mutex::default(), slots: Mutex::new(0), blobs: Mutex::default() });
@@ -164,7 +184,10 @@ impl Cluster {
         let results = session
             .declare_subscriber(keys::results(&run))
             .callback(move |s| {
-                let _ = t.lock().unwrap().send(Event::Result(s.key_expr().as_str().to_string(), s.payload().to_bytes().into_owned()));
+                let _ = t
+                    .lock()
+                    .unwrap()
+                    .send(Event::Result(s.key_expr().as_str().to_string(), s.payload().to_bytes().into_owned()));
             })
             .wait()
             .map_err(|e| zerr("result subscriber", e))?;
@@ -238,8 +261,13 @@ impl Cluster {
     fn hold_blob(&self, values: &[f32]) -> anyhow::Result<BlobId> {
         let id = BlobId::of(values);
         self.shared.blobs.lock().unwrap().hold(id, || {
-            let bytes = messages::encode(&self.run, &Blob { id, values: values.to_vec() }).context("cannot encode a blob")?;
-            anyhow::ensure!(bytes.len() <= messages::MAX_BLOB_BYTES, "a blob of {} bytes exceeds the protocol's limit", bytes.len());
+            let bytes =
+                messages::encode(&self.run, &Blob { id, values: values.to_vec() }).context("cannot encode a blob")?;
+            anyhow::ensure!(
+                bytes.len() <= messages::MAX_BLOB_BYTES,
+                "a blob of {} bytes exceeds the protocol's limit",
+                bytes.len()
+            );
             Ok(bytes)
         })?;
         Ok(id)
@@ -256,7 +284,11 @@ impl Evaluator for Cluster {
                 let ptr = values.as_ptr();
                 match ids.iter().find(|(p, _)| *p == ptr) {
                     Some(&(_, id)) => {
-                        self.shared.blobs.lock().unwrap().hold(id, || anyhow::bail!("blob {id} was held for this batch and is gone"))?;
+                        self.shared
+                            .blobs
+                            .lock()
+                            .unwrap()
+                            .hold(id, || anyhow::bail!("blob {id} was held for this batch and is gone"))?;
                         Ok(id)
                     }
                     None => {
@@ -295,7 +327,8 @@ impl Evaluator for Cluster {
     /// its own cores after [`STOP_GRACE`], so that the generation ends and the run checkpoints:
     /// results depend only on their task, so the run is the same.
     fn collect(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>> {
-        let (wait, tasks) = self.waiting.remove(&batch.0).with_context(|| format!("batch {} was never submitted", batch.0))?;
+        let (wait, tasks) =
+            self.waiting.remove(&batch.0).with_context(|| format!("batch {} was never submitted", batch.0))?;
         let mut alone_since: Option<Instant> = None;
         loop {
             match wait.recv_timeout(Duration::from_millis(100)) {
@@ -407,7 +440,9 @@ impl Dispatcher {
         loop {
             let now = Instant::now();
             let next_deadline = self.workers.values().flat_map(|w| w.running.values()).min().copied();
-            let wait = next_deadline.map_or(Duration::from_secs(1), |d| d.saturating_duration_since(now)).min(Duration::from_secs(1));
+            let wait = next_deadline
+                .map_or(Duration::from_secs(1), |d| d.saturating_duration_since(now))
+                .min(Duration::from_secs(1));
             match events.recv_timeout(wait) {
                 Ok(Event::Stop) | Err(RecvTimeoutError::Disconnected) => return,
                 Ok(Event::Liveliness(kind, key)) => self.on_liveliness(kind, &key),
@@ -450,7 +485,10 @@ impl Dispatcher {
                     }
                     return;
                 }
-                self.workers.insert(ad.worker.clone(), Worker { slots: ad.slots, running: BTreeMap::new(), refusals_in_row: 0, excluded: false });
+                self.workers.insert(
+                    ad.worker.clone(),
+                    Worker { slots: ad.slots, running: BTreeMap::new(), refusals_in_row: 0, excluded: false },
+                );
                 self.update_slots();
                 info!(worker = %ad.worker, slots = ad.slots, workers = self.workers.len(), "worker joined");
                 self.said_waiting = false;
@@ -504,7 +542,10 @@ impl Dispatcher {
             };
             self.finished_below = self.finished_below.max(spec.id + 1);
             self.queue.push_back(spec.id);
-            self.tasks.insert(spec.id, Pending { spec, bytes, batch, index, sent_to: BTreeSet::new(), queued: true, tries: 0 });
+            self.tasks.insert(
+                spec.id,
+                Pending { spec, bytes, batch, index, sent_to: BTreeSet::new(), queued: true, tries: 0 },
+            );
         }
         self.batches.insert(batch, BatchState { results: vec![None; n], left: n, done });
     }
@@ -528,11 +569,11 @@ impl Dispatcher {
         let result: TaskResult = match messages::decode(bytes, messages::MAX_RESULT_BYTES, Some(&self.run)) {
             Ok((_, r)) => r,
             Err(e) => {
-                self.count(|c| match e.kind() {
-                    "oversized" => c.rejected_oversized += 1,
-                    "version" => c.rejected_version += 1,
-                    "run" => c.rejected_run += 1,
-                    _ => c.rejected_malformed += 1,
+                self.count(|c| match e {
+                    WireError::Codec(CodecError::TooLarge { .. }) => c.rejected_oversized += 1,
+                    WireError::Version { .. } => c.rejected_version += 1,
+                    WireError::OtherRun { .. } => c.rejected_run += 1,
+                    WireError::Codec(_) | WireError::Invalid(_) => c.rejected_malformed += 1,
                 });
                 warn!(key, "rejected a result message: {e}");
                 return;
@@ -677,7 +718,10 @@ impl Dispatcher {
             // Block, not zenoh's default Drop, which may lose a message under load: a lost task
             // stalls until `task_timeout_s`. A worker is sent no more tasks than its free slots,
             // so its queue never fills with them.
-            let put = self.session.put(keys::task(&self.run, &worker), p.bytes.clone()).congestion_control(CongestionControl::Block);
+            let put = self
+                .session
+                .put(keys::task(&self.run, &worker), p.bytes.clone())
+                .congestion_control(CongestionControl::Block);
             if let Err(e) = put.wait() {
                 warn!(task = id, %worker, "cannot send the task: {e}");
                 return;

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use aerl_proto::recipe::Recipe;
-use aerl_worker::{Env, Roller, Rollout, RolloutRequest, EnvId};
+use aerl_worker::{Env, EnvId, Roller, Rollout, RolloutRequest};
 use serde::Serialize;
 
 /// One rollout to run: the base (shared between the tasks that use it), the mutation
@@ -143,7 +143,8 @@ impl InProcess {
     /// `threads` rollers of `env` running policies of `layout` (0 threads = one per core).
     pub fn new(env: EnvId, layout: PolicyLayout, assets: &Path, threads: usize) -> anyhow::Result<Self> {
         let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
-        let rollers = (0..threads).map(|_| Ok(Roller::new(Env::new(env, assets)?, layout))).collect::<anyhow::Result<_>>()?;
+        let rollers =
+            (0..threads).map(|_| Ok(Roller::new(Env::new(env, assets)?, layout))).collect::<anyhow::Result<_>>()?;
         Ok(InProcess { rollers, batches: HashMap::new(), next: 0 })
     }
 }
@@ -156,7 +157,8 @@ impl Evaluator for InProcess {
     }
 
     fn collect(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>> {
-        let tasks = self.batches.remove(&batch.0).ok_or_else(|| anyhow::anyhow!("batch {} was never submitted", batch.0))?;
+        let tasks =
+            self.batches.remove(&batch.0).ok_or_else(|| anyhow::anyhow!("batch {} was never submitted", batch.0))?;
         let next = AtomicUsize::new(0);
         let tasks = &tasks;
         let mut done: Vec<(usize, anyhow::Result<Rollout>)> = std::thread::scope(|s| {
@@ -206,11 +208,19 @@ mod tests {
         for g in 0..8u64 {
             let child = Base::crossover(&elite, &mean, 100 + g, &layout);
             assert!(child.recipe.steps.len() <= MAX_RECIPE_STEPS);
-            assert_eq!(child.recipe.build(&layout).unwrap()[..], child.values[..], "generation {g}: the child's recipe");
+            assert_eq!(
+                child.recipe.build(&layout).unwrap()[..],
+                child.values[..],
+                "generation {g}: the child's recipe"
+            );
             let mut exact = vec![0f32; n];
             aerl_proto::noise::perturb(&child, 200 + g, 0.05, &mut exact);
             elite = child.mutated(200 + g, 0.05, exact, MAX_RECIPE_STEPS - 2);
-            assert_eq!(elite.recipe.build(&layout).unwrap()[..], elite.values[..], "generation {g}: the elite's recipe");
+            assert_eq!(
+                elite.recipe.build(&layout).unwrap()[..],
+                elite.values[..],
+                "generation {g}: the elite's recipe"
+            );
             lengths.push(elite.recipe.steps.len());
         }
         // 1 + 2 + 1 steps, then 3 more a generation, back to a blob beyond 14.

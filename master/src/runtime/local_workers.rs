@@ -37,7 +37,13 @@ pub struct LocalWorkers {
 impl LocalWorkers {
     /// Starts `n` workers of one slot each, connected to `endpoint`, logging to
     /// `log_dir/worker-K.log`.
-    pub fn spawn(n: usize, endpoint: &str, assets: &Path, log_dir: &Path, extra_args: &[String]) -> anyhow::Result<Self> {
+    pub fn spawn(
+        n: usize,
+        endpoint: &str,
+        assets: &Path,
+        log_dir: &Path,
+        extra_args: &[String],
+    ) -> anyhow::Result<Self> {
         let bin = worker_binary()?;
         std::fs::create_dir_all(log_dir).with_context(|| format!("cannot create {}", log_dir.display()))?;
         let mut workers = LocalWorkers { children: Vec::with_capacity(n) };

@@ -191,7 +191,14 @@ impl<S> SideRows<S> {
 /// pi) / 2 - log(1 - tanh(u)^2))`, with `log(1 - tanh(u)^2) = 2 (log 2 - |u| - log(1 +
 /// e^{-2|u|}))` and `tanh(u) = sign(u) (1 - e^{-2|u|}) / (1 + e^{-2|u|})` from `expm1`, so that a
 /// small `|u|` keeps its precision.
-pub fn squash(dims: usize, [m, ls, e]: [&[f32]; 3], a: &mut [f32], noise: &mut [f32], inside: &mut [f32], logp: &mut [f32]) {
+pub fn squash(
+    dims: usize,
+    [m, ls, e]: [&[f32]; 3],
+    a: &mut [f32],
+    noise: &mut [f32],
+    inside: &mut [f32],
+    logp: &mut [f32],
+) {
     let (ln_2, half_ln_2pi) = (std::f32::consts::LN_2, 0.5 * (2.0 * std::f32::consts::PI).ln());
     for (r, logp) in logp.iter_mut().enumerate() {
         let mut sum = 0f32;
@@ -214,7 +221,15 @@ pub fn squash(dims: usize, [m, ls, e]: [&[f32]; 3], a: &mut [f32], noise: &mut [
 /// and the row's `a`, `noise`, `inside` (each `|A|` values), `du = da (1 - a^2) + 2 c a` and
 /// `dlog_std = (du noise - c) inside` into `g = [du, dlog_std]`, then `dz2 = [h2 > 0] sum_k g_k
 /// w_k` over the heads' `2|A|` weight rows `w` ([`head_row`]).
-pub fn head_backward_row(da: &[f32], [a, noise, inside]: [&[f32]; 3], c: f32, w: &[&[f32]], h2: &[f32], g: &mut [f32], dz2: &mut [f32]) {
+pub fn head_backward_row(
+    da: &[f32],
+    [a, noise, inside]: [&[f32]; 3],
+    c: f32,
+    w: &[&[f32]],
+    h2: &[f32],
+    g: &mut [f32],
+    dz2: &mut [f32],
+) {
     let acts = da.len();
     for k in 0..acts {
         let du = da[k] * (1.0 - a[k] * a[k]) + a[k] * (2.0 * c);
@@ -277,8 +292,10 @@ pub fn action_rows(rows: &[i64], width: usize, h1: &[f32], dz1: &mut [f32], w_a:
     let whole = width - width % 8;
     // Four actions' weight rows at a time (the last group repeats its last row where it is
     // short), the same for every batch row.
-    let groups: Vec<(usize, [&[f32]; 4])> =
-        (0..acts).step_by(4).map(|k0| (k0, std::array::from_fn(|j| &w_a[(k0 + j).min(acts - 1) * width..][..width]))).collect();
+    let groups: Vec<(usize, [&[f32]; 4])> = (0..acts)
+        .step_by(4)
+        .map(|k0| (k0, std::array::from_fn(|j| &w_a[(k0 + j).min(acts - 1) * width..][..width])))
+        .collect();
     for ((d, &b), out) in dz1.chunks_exact_mut(width).zip(rows).zip(out.chunks_exact_mut(acts)) {
         relu_mask(d, &h1[b as usize * width..][..width]);
         for &(k0, w) in &groups {
@@ -295,7 +312,7 @@ pub fn action_rows(rows: &[i64], width: usize, h1: &[f32], dz1: &mut [f32], w_a:
 /// fused multiply-add): by AVX2 registers where the CPU has them, else by arrays, the same
 /// bits. `d` and the `w_j` are whole eights long.
 pub fn lane_sums(d: &[f32], w: [&[f32]; 4]) -> [[f32; 8]; 4] {
-    assert!(d.len() % 8 == 0 && w.iter().all(|w| w.len() == d.len()), "whole eights of equal length");
+    assert!(d.len().is_multiple_of(8) && w.iter().all(|w| w.len() == d.len()), "whole eights of equal length");
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: this CPU has AVX2; the lengths are checked above.
@@ -344,6 +361,7 @@ pub(super) unsafe fn lane_sums_avx2(d: &[f32], w: [&[f32]; 4]) -> [[f32; 8]; 4] 
 
 /// `z = max(z + b, 0)` on every row of `z` (rows as wide as `b`), keeping a NaN as torch's ReLU
 /// does.
+#[expect(clippy::neg_cmp_op_on_partial_ord, reason = "!(s < 0) is true for a NaN, which must stay a NaN")]
 pub fn bias_relu(z: &mut [f32], b: &[f32]) {
     for row in z.chunks_exact_mut(b.len()) {
         for (z, &b) in row.iter_mut().zip(b) {

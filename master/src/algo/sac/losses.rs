@@ -33,7 +33,11 @@ impl Squashed {
     /// On the CPU outside autograd in one pass over `[B, |A|]` ([`kernels::squash`]), else in
     /// torch operations ([`Squashed::new_torch`]).
     pub fn new(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Self {
-        if on_cpu(&[mean, log_std, eps]) { Self::new_cpu(mean, log_std, eps) } else { Self::new_torch(mean, log_std, eps) }
+        if on_cpu(&[mean, log_std, eps]) {
+            Self::new_cpu(mean, log_std, eps)
+        } else {
+            Self::new_torch(mean, log_std, eps)
+        }
     }
 
     /// [`Squashed::new`] by [`kernels::squash`]: at `[256, 6]` its twenty torch operations cost
@@ -45,8 +49,20 @@ impl Squashed {
         // SAFETY (kernels, rule 1): the actor's outputs and the noise of this update, which
         // nobody writes.
         let inputs = unsafe { [kernels::values(mean), kernels::values(log_std), kernels::values(eps)] };
-        kernels::squash(dims as usize, inputs, a.values_mut(), noise.values_mut(), inside.values_mut(), logp.values_mut());
-        Squashed { a: a.into_tensor(), logp: logp.into_tensor(), noise: noise.into_tensor(), inside: inside.into_tensor() }
+        kernels::squash(
+            dims as usize,
+            inputs,
+            a.values_mut(),
+            noise.values_mut(),
+            inside.values_mut(),
+            logp.values_mut(),
+        );
+        Squashed {
+            a: a.into_tensor(),
+            logp: logp.into_tensor(),
+            noise: noise.into_tensor(),
+            inside: inside.into_tensor(),
+        }
     }
 
     /// [`Squashed::new`] in torch operations (any device, autograd too).
@@ -54,9 +70,14 @@ impl Squashed {
         let clamped = log_std.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
         let noise = clamped.exp() * eps;
         let u = mean + &noise;
-        let gauss = (eps.square() * -0.5 - &clamped - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float);
+        let gauss = (eps.square() * -0.5 - &clamped - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        );
         // log|det d tanh(u)/du| = sum log(1 - tanh(u)^2).
-        let log_det = ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0;
+        let log_det =
+            ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0;
         Squashed { a: u.tanh(), logp: gauss - log_det, noise, inside: clamped.eq_tensor(log_std).to_kind(Kind::Float) }
     }
 
@@ -73,7 +94,12 @@ impl Squashed {
 
     /// Another handle on the same tensors, for another thread.
     pub fn handle(&self) -> Self {
-        Squashed { a: self.a.shallow_clone(), logp: self.logp.shallow_clone(), noise: self.noise.shallow_clone(), inside: self.inside.shallow_clone() }
+        Squashed {
+            a: self.a.shallow_clone(),
+            logp: self.logp.shallow_clone(),
+            noise: self.noise.shallow_clone(),
+            inside: self.inside.shallow_clone(),
+        }
     }
 }
 
@@ -96,7 +122,13 @@ pub struct HeadGradients {
 impl HeadGradients {
     /// The two sides' backward of `sample` through the heads `w_mean`, `w_log_std` at fc2's
     /// output `h2`, into new outputs split by `rows`.
-    pub fn sides(rows: &RowPartition, sample: &Squashed, w_mean: &Tensor, w_log_std: &Tensor, h2: &Tensor) -> [HeadGradients; 2] {
+    pub fn sides(
+        rows: &RowPartition,
+        sample: &Squashed,
+        w_mean: &Tensor,
+        w_log_std: &Tensor,
+        h2: &Tensor,
+    ) -> [HeadGradients; 2] {
         let (acts, width) = (sample.a.size()[1] as usize, h2.size()[1] as usize);
         let ([du0, du1], [ls0, ls1], [z0, z1]) = (rows.outputs(acts), rows.outputs(acts), rows.outputs(width));
         let side = |du, dlog_std, dz2| HeadGradients {
@@ -121,7 +153,15 @@ impl HeadGradients {
         // update, which both threads read and neither writes; `da` is this side's own.
         let (da, a, noise, inside, w_mean, w_log_std, h2) = unsafe {
             use kernels::values;
-            (values(da), values(&s.a), values(&s.noise), values(&s.inside), values(&self.w_mean), values(&self.w_log_std), values(&self.h2))
+            (
+                values(da),
+                values(&s.a),
+                values(&s.noise),
+                values(&s.inside),
+                values(&self.w_mean),
+                values(&self.w_log_std),
+                values(&self.h2),
+            )
         };
         let heads: Vec<&[f32]> = w_mean.chunks_exact(width).chain(w_log_std.chunks_exact(width)).collect();
         let mut g = vec![0f32; 2 * acts];
@@ -158,7 +198,8 @@ impl ClippedQ {
     pub fn new(q0: &Tensor, q1: &Tensor, logp: &Tensor, alpha: f64) -> Self {
         let n = q0.size()[0] as usize;
         if !on_cpu(&[q0, q1, logp]) {
-            let second: Vec<u8> = Vec::try_from(q0.gt_tensor(q1).to_kind(Kind::Uint8).to_device(Device::Cpu)).expect("a mask");
+            let second: Vec<u8> =
+                Vec::try_from(q0.gt_tensor(q1).to_kind(Kind::Uint8).to_device(Device::Cpu)).expect("a mask");
             return ClippedQ {
                 loss: (logp * alpha - q0.minimum(q1)).mean(Kind::Float).double_value(&[]),
                 logp_mean: logp.mean(Kind::Float).double_value(&[]),
@@ -191,7 +232,9 @@ pub fn soft_target(batch: &Minibatch, [q0, q1]: [&Tensor; 2], logp: &Tensor, gam
 /// A tensor like `like` (`[B, n]`) whose rows of side `j` are the rows of `values_j`, by torch's
 /// `index_copy` (on the CPU, [`HeadGradients`] writes the rows in place).
 pub fn scatter_rows(like: &Tensor, rows: &RowPartition, values: [&Tensor; 2]) -> Tensor {
-    (0..2).fold(like.zeros_like(), |t, j| t.index_copy(0, &Tensor::from_slice(rows.side(j)).to_device(like.device()), values[j]))
+    (0..2).fold(like.zeros_like(), |t, j| {
+        t.index_copy(0, &Tensor::from_slice(rows.side(j)).to_device(like.device()), values[j])
+    })
 }
 
 /// `D(phi_RL, phi_best)` of the actor's individual part `phi_RL`: Eq. 7 (`kappa ||phi_RL -

@@ -26,16 +26,19 @@ pub mod losses;
 pub mod networks;
 pub mod reference;
 pub mod state;
-pub mod threads;
 #[cfg(test)]
 mod tests;
+pub mod threads;
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use tch::{Device, Kind, Tensor};
 
 use self::losses::{ClippedQ, HeadGradients, Squashed, direction_and_gradient, scatter_rows, soft_target};
-use self::networks::{ActorPass, Critic, CriticBlock, CriticPass, FlatAdam, Params, actor_pass, handles, initial_values, relu_backward, to_vec};
+use self::networks::{
+    ActorPass, Critic, CriticBlock, CriticPass, FlatAdam, Params, actor_pass, handles, initial_values, relu_backward,
+    to_vec,
+};
 use self::threads::{Helper, join};
 use crate::algo::adam::{Adam, AdamStep};
 use crate::learner::LearnerDevice;
@@ -146,7 +149,10 @@ impl Sac {
         let len = networks::one_critic_len(&layout) as i64;
         let blocks = [0, 1].map(|j| {
             let view = |t: &Tensor| t.narrow(0, j * len, len);
-            CriticBlock { adam: [&critic.flat, &critic_opt.m, &critic_opt.v, &critic.grad].map(view), target: view(&target.flat) }
+            CriticBlock {
+                adam: [&critic.flat, &critic_opt.m, &critic_opt.v, &critic.grad].map(view),
+                target: view(&target.flat),
+            }
         });
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let wide = layout.hidden[0] * layout.hidden[1] >= Helper::MIN_WIDTHS;
@@ -201,7 +207,8 @@ impl Sac {
 
     /// `eps ~ N(0, I)` of `[rows, |A|]` from the learner's own stream.
     fn draw_eps(&mut self, rows: i64) -> Tensor {
-        let eps: Vec<f32> = (0..rows as usize * self.layout.act_dim).map(|_| self.rng.standard_normal() as f32).collect();
+        let eps: Vec<f32> =
+            (0..rows as usize * self.layout.act_dim).map(|_| self.rng.standard_normal() as f32).collect();
         Tensor::from_slice(&eps).view([rows, self.layout.act_dim as i64]).to_device(self.device)
     }
 
@@ -240,7 +247,13 @@ impl Sac {
         let alpha_grad = -(actor.logp_mean + self.target_entropy);
         self.temperature.descend(std::slice::from_mut(&mut self.log_alpha), &[alpha_grad as f32]);
         self.updates += 1;
-        UpdateStats { critic_loss, actor_loss: actor.loss, alpha_loss: log_alpha * alpha_grad, alpha: self.alpha(), direction: actor.direction }
+        UpdateStats {
+            critic_loss,
+            actor_loss: actor.loss,
+            alpha_loss: log_alpha * alpha_grad,
+            alpha: self.alpha(),
+            direction: actor.direction,
+        }
     }
 
     /// Step 2: the critics' target `y = r + gamma (1 - terminated) (min_j Q'_j(s', a') - alpha
@@ -257,7 +270,13 @@ impl Sac {
     /// of its target `Q'_j <- (1 - tau) Q'_j + tau Q_j`, and then its forward at `(s, a_pi)` for
     /// the actor's loss (which SAC takes through the stepped critics). Returns the critic loss
     /// and both forwards.
-    fn critic_step(&self, batch: &Minibatch, y: &Tensor, a_pi: &Tensor, step: AdamStep) -> (f64, [(Tensor, CriticPass); 2]) {
+    fn critic_step(
+        &self,
+        batch: &Minibatch,
+        y: &Tensor,
+        a_pi: &Tensor,
+        step: AdamStep,
+    ) -> (f64, [(Tensor, CriticPass); 2]) {
         let (x, x_pi) = (Tensor::cat(&[&batch.obs, &batch.act], 1), Tensor::cat(&[&batch.obs, a_pi], 1));
         let tau = self.params.tau;
         let half = move |critic: &Critic, block: &CriticBlock, x: &Tensor, y: &Tensor, x_pi: &Tensor| {
@@ -269,9 +288,18 @@ impl Sac {
             unsafe { FlatAdam::apply(step, adam, Some((target, tau))) };
             (loss, critic.forward(x_pi))
         };
-        let (critic, block, xc, yc, x_pic) = (self.critics[1].handle(), self.blocks[1].handle(), x.shallow_clone(), y.shallow_clone(), x_pi.shallow_clone());
-        let ((l0, f0), (l1, f1)) =
-            join(self.helper.as_ref(), || half(&self.critics[0], &self.blocks[0], &x, y, &x_pi), move || half(&critic, &block, &xc, &yc, &x_pic));
+        let (critic, block, xc, yc, x_pic) = (
+            self.critics[1].handle(),
+            self.blocks[1].handle(),
+            x.shallow_clone(),
+            y.shallow_clone(),
+            x_pi.shallow_clone(),
+        );
+        let ((l0, f0), (l1, f1)) = join(
+            self.helper.as_ref(),
+            || half(&self.critics[0], &self.blocks[0], &x, y, &x_pi),
+            move || half(&critic, &block, &xc, &yc, &x_pic),
+        );
         (l0 + l1, [f0, f1])
     }
 
@@ -280,7 +308,15 @@ impl Sac {
     /// and its gradient in the actor's parameters, written into `actor.grad`. The critics are
     /// constants here: only `dQ/da` is taken through them, each row through its minimum critic
     /// alone (the other's gradient there is 0), one critic per thread.
-    fn actor_gradient(&self, batch: &Minibatch, alpha: f64, pass: &ActorPass, s: &Squashed, at_pi: [(Tensor, CriticPass); 2], best: Option<&Tensor>) -> ActorStep {
+    fn actor_gradient(
+        &self,
+        batch: &Minibatch,
+        alpha: f64,
+        pass: &ActorPass,
+        s: &Squashed,
+        at_pi: [(Tensor, CriticPass); 2],
+        best: Option<&Tensor>,
+    ) -> ActorStep {
         let (pa, ga) = (&self.actor.views, &self.actor.grads);
         let [(q0, p0), (q1, p1)] = at_pi;
         let rows = q0.size()[0] as f64;
@@ -289,7 +325,8 @@ impl Sac {
         // The heads' and fc2's weight gradients (dW = dz^T x, db = the batch sum of dz) and the
         // direction term (Eq. 7-12) on one thread, the gradient down to fc1 and its weights on
         // the other.
-        let (g, dz, h1, h2) = (handles(&ga[2..8]), dz2.shallow_clone(), pass.h1.shallow_clone(), pass.h2.shallow_clone());
+        let (g, dz, h1, h2) =
+            (handles(&ga[2..8]), dz2.shallow_clone(), pass.h1.shallow_clone(), pass.h2.shallow_clone());
         let (individual, best, params) = (self.individual(), best.map(Tensor::shallow_clone), self.params);
         let ((), direction) = join(
             self.helper.as_ref(),
@@ -321,7 +358,15 @@ impl Sac {
     /// entropy term's weight. One critic per thread; on the CPU each thread goes on down to fc2
     /// for its own rows ([`HeadGradients`]), else the rows are scattered and the rest is torch
     /// operations.
-    fn head_gradients(&self, pass: &ActorPass, s: &Squashed, at: [CriticPass; 2], minimum: &kernels::RowPartition, c_q: f64, c_pi: f64) -> (Tensor, Tensor, Tensor) {
+    fn head_gradients(
+        &self,
+        pass: &ActorPass,
+        s: &Squashed,
+        at: [CriticPass; 2],
+        minimum: &kernels::RowPartition,
+        c_q: f64,
+        c_pi: f64,
+    ) -> (Tensor, Tensor, Tensor) {
         let [p0, p1] = at;
         let (pa, critic, obs_dim) = (&self.actor.views, self.critics[1].handle(), self.layout.obs_dim);
         let (rows0, rows1) = (minimum.side(0).to_vec(), minimum.side(1).to_vec());
@@ -341,8 +386,11 @@ impl Sac {
             );
             return HeadGradients::reunite([first, second]);
         }
-        let (da0, da1) =
-            join(self.helper.as_ref(), || self.critics[0].action_gradient(&p0, &rows0, c_q, obs_dim), move || critic.action_gradient(&p1, &rows1, c_q, obs_dim));
+        let (da0, da1) = join(
+            self.helper.as_ref(),
+            || self.critics[0].action_gradient(&p0, &rows0, c_q, obs_dim),
+            move || critic.action_gradient(&p1, &rows1, c_q, obs_dim),
+        );
         let da = scatter_rows(&s.a, minimum, [&da0, &da1]);
         let (du, dlog_std) = s.backward(&da, c_pi);
         // dx = dz W through both heads (one product).
@@ -363,7 +411,8 @@ impl Sac {
     /// The gradient of the direction term with respect to the whole actor (Eq. 11/12; zero on
     /// the log-std head, which is not part of an individual).
     pub fn direction_gradient(&self, best: &Tensor) -> Vec<f32> {
-        let mut g = to_vec(&direction_and_gradient(&self.individual(), best, self.params.direction, self.params.kappa).1);
+        let mut g =
+            to_vec(&direction_and_gradient(&self.individual(), best, self.params.direction, self.params.kappa).1);
         g.resize(self.layout.actor_len(), 0.0);
         g
     }

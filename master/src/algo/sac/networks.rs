@@ -108,15 +108,19 @@ impl Params {
     /// The actor of `layout` holding `values`: views `fc1.weight [H1, O]`, `fc1.bias`, ..., in
     /// proto's order.
     pub fn actor(layout: &PolicyLayout, values: &[f32], device: Device) -> Self {
-        let shapes: Vec<Vec<i64>> = layout.tensors(true).into_iter().map(|(_, shape, _)| shape.iter().map(|&d| d as i64).collect()).collect();
+        let shapes: Vec<Vec<i64>> =
+            layout.tensors(true).into_iter().map(|(_, shape, _)| shape.iter().map(|&d| d as i64).collect()).collect();
         Params::new(values, &shapes, device)
     }
 
     /// The twin critic of `layout` holding `values` (blocks): per critic, per layer, its weight
     /// `[in, out]` and bias `[1, out]`.
     pub fn twin_critic(layout: &PolicyLayout, values: &[f32], device: Device) -> Self {
-        let shapes: Vec<Vec<i64>> =
-            [0, 1].iter().flat_map(|_| critic_layers(layout)).flat_map(|(i, o)| [vec![i as i64, o as i64], vec![1, o as i64]]).collect();
+        let shapes: Vec<Vec<i64>> = [0, 1]
+            .iter()
+            .flat_map(|_| critic_layers(layout))
+            .flat_map(|(i, o)| [vec![i as i64, o as i64], vec![1, o as i64]])
+            .collect();
         Params::new(values, &shapes, device)
     }
 }
@@ -240,7 +244,8 @@ impl Critic {
         let (mut dq, mut dz2) = (Fresh::new(&[rows, 1]), Fresh::new(&pass.h2.size()));
         // SAFETY (kernels, rule 1): this update's values, and this critic's weights, which only
         // this thread writes, after this pass.
-        let (q, y, h2, w3) = unsafe { (kernels::values(q), kernels::values(y), kernels::values(&pass.h2), kernels::values(&self.p[4])) };
+        let (q, y, h2, w3) =
+            unsafe { (kernels::values(q), kernels::values(y), kernels::values(&pass.h2), kernels::values(&self.p[4])) };
         let sum = kernels::fit_output(q, y, h2, w3, dq.values_mut(), dz2.values_mut());
         (sum / (2.0 * rows as f64), dq.into_tensor(), dz2.into_tensor())
     }
@@ -292,7 +297,14 @@ impl Critic {
         let mut dz2 = Fresh::new(&[n as i64, w2 as i64]);
         // SAFETY (kernels, rule 1): the pass and this critic's weights, which nobody writes during
         // the actor's backward (the other thread reads the same pass, never writes it).
-        let (h1, h2, w3, w_1) = unsafe { (kernels::values(&pass.h1), kernels::values(&pass.h2), kernels::values(&self.p[4]), kernels::values(&self.p[0])) };
+        let (h1, h2, w3, w_1) = unsafe {
+            (
+                kernels::values(&pass.h1),
+                kernels::values(&pass.h2),
+                kernels::values(&self.p[4]),
+                kernels::values(&self.p[0]),
+            )
+        };
         for (o, &b) in dz2.values_mut().chunks_exact_mut(w2).zip(rows) {
             kernels::masked_scale(o, &h2[b as usize * w2..][..w2], w3, c);
         }
@@ -352,7 +364,11 @@ impl FlatAdam {
         let (first, second) = (part(0, n / 2), part(n / 2, n - n / 2));
         // SAFETY: each side steps its own half of the values, and nothing else touches them
         // until the join.
-        join(Some(helper), || unsafe { FlatAdam::apply(step, first, None) }, move || unsafe { FlatAdam::apply(step, second, None) });
+        join(
+            Some(helper),
+            || unsafe { FlatAdam::apply(step, first, None) },
+            move || unsafe { FlatAdam::apply(step, second, None) },
+        );
     }
 
     /// `step` on `[param, m, v, g]` (views of one length), then, with `polyak = Some((target,
@@ -368,7 +384,9 @@ impl FlatAdam {
         }
         // SAFETY: distinct storage each, that no other thread touches meanwhile (the caller's
         // promise); `g` is only read.
-        let (pv, mv, vv, gv) = unsafe { (kernels::values_mut(&mut p), kernels::values_mut(&mut m), kernels::values_mut(&mut v), kernels::values(&g)) };
+        let (pv, mv, vv, gv) = unsafe {
+            (kernels::values_mut(&mut p), kernels::values_mut(&mut m), kernels::values_mut(&mut v), kernels::values(&g))
+        };
         match polyak {
             Some((mut target, tau)) => {
                 // SAFETY: as above, for the target's values.
@@ -402,7 +420,11 @@ impl FlatAdam {
     /// Moments and step count from a checkpoint, or an error if they are not this tensor's size.
     pub fn restore(&mut self, s: &super::state::AdamState, device: Device) -> anyhow::Result<()> {
         let n = self.m.numel();
-        anyhow::ensure!(s.m.len() == n && s.v.len() == n, "checkpoint's optimizer state has {} values, the network {n}", s.m.len());
+        anyhow::ensure!(
+            s.m.len() == n && s.v.len() == n,
+            "checkpoint's optimizer state has {} values, the network {n}",
+            s.m.len()
+        );
         self.m.copy_(&Tensor::from_slice(&s.m).to_device(device));
         self.v.copy_(&Tensor::from_slice(&s.v).to_device(device));
         self.t = s.t;

@@ -22,7 +22,11 @@ pub fn sample(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, Tensor)
     use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN};
     let log_std = log_std.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
     let u = mean + log_std.exp() * eps;
-    let log_normal = (eps.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float);
+    let log_normal = (eps.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+        -1,
+        false,
+        Kind::Float,
+    );
     // log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), exact where tanh(u)^2 rounds to 1.
     let log_det = ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0;
     (u.tanh(), log_normal - log_det)
@@ -42,7 +46,15 @@ pub fn twin_q(p: &[Tensor], obs: &Tensor, act: &Tensor) -> Tensor {
 /// The critic loss `1/2 sum_j E[(Q_j(s, a) - y)^2]` with the soft target `y = r + gamma (1 - d)
 /// (min_j Q'_j(s', a') - alpha log pi(a'|s'))`, `a'` the actor's sample at `s'` with noise
 /// `eps_next`: a constant (no gradient flows into the target or the actor).
-pub fn critic_loss(critic: &[Tensor], target: &[Tensor], actor_p: &[Tensor], batch: &Minibatch, eps_next: &Tensor, alpha: f64, gamma: f64) -> Tensor {
+pub fn critic_loss(
+    critic: &[Tensor],
+    target: &[Tensor],
+    actor_p: &[Tensor],
+    batch: &Minibatch,
+    eps_next: &Tensor,
+    alpha: f64,
+    gamma: f64,
+) -> Tensor {
     let y = tch::no_grad(|| {
         let (mean, log_std) = actor(actor_p, &batch.next_obs);
         let (a_next, logp_next) = sample(&mean, &log_std, eps_next);
@@ -57,7 +69,14 @@ pub fn critic_loss(critic: &[Tensor], target: &[Tensor], actor_p: &[Tensor], bat
 /// noise `eps`, through the (constant) critics, plus the policy direction of AESAC's Eq. 9,
 /// `kappa ||phi_RL - phi_best||_p` over the trunk and mean head (Eq. 7 for L1, Eq. 8 for L2),
 /// when `best` is given; and `E[log pi]`, for the temperature.
-pub fn actor_loss(actor_p: &[Tensor], critic: &[Tensor], batch: &Minibatch, eps: &Tensor, alpha: f64, best: Option<(&Tensor, Direction, f64)>) -> (Tensor, Tensor) {
+pub fn actor_loss(
+    actor_p: &[Tensor],
+    critic: &[Tensor],
+    batch: &Minibatch,
+    eps: &Tensor,
+    alpha: f64,
+    best: Option<(&Tensor, Direction, f64)>,
+) -> (Tensor, Tensor) {
     let (mean, log_std) = actor(actor_p, &batch.obs);
     let (a, logp) = sample(&mean, &log_std, eps);
     let q = twin_q(critic, &batch.obs, &a).min_dim(0, false).0;

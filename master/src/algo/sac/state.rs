@@ -41,7 +41,11 @@ impl Sac {
             target: self.fused(&self.target.flat),
             log_alpha: self.log_alpha,
             actor_opt: self.actor_opt.state(),
-            critic_opt: AdamState { m: self.fused(&self.critic_opt.m), v: self.fused(&self.critic_opt.v), t: self.critic_opt.t },
+            critic_opt: AdamState {
+                m: self.fused(&self.critic_opt.m),
+                v: self.fused(&self.critic_opt.v),
+                t: self.critic_opt.t,
+            },
             alpha_opt: AdamState { m: temperature.m.clone(), v: temperature.v.clone(), t: temperature.t },
             rng: self.rng.clone(),
             updates: self.updates,
@@ -76,10 +80,15 @@ impl Sac {
         self.critic.flat.copy_(&blocks(&s.critic));
         self.target.flat.copy_(&blocks(&s.target));
         self.actor_opt.restore(&s.actor_opt, dev)?;
-        let critic_opt = AdamState { m: reorder_critic(&self.layout, &s.critic_opt.m, true), v: reorder_critic(&self.layout, &s.critic_opt.v, true), t: s.critic_opt.t };
+        let critic_opt = AdamState {
+            m: reorder_critic(&self.layout, &s.critic_opt.m, true),
+            v: reorder_critic(&self.layout, &s.critic_opt.v, true),
+            t: s.critic_opt.t,
+        };
         self.critic_opt.restore(&critic_opt, dev)?;
         self.log_alpha = s.log_alpha;
-        self.temperature = Adam { lr: self.temperature.lr, m: s.alpha_opt.m.clone(), v: s.alpha_opt.v.clone(), t: s.alpha_opt.t };
+        self.temperature =
+            Adam { lr: self.temperature.lr, m: s.alpha_opt.m.clone(), v: s.alpha_opt.v.clone(), t: s.alpha_opt.t };
         self.rng = s.rng.clone();
         self.updates = s.updates;
         Ok(())

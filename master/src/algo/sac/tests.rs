@@ -51,7 +51,10 @@ fn assert_close(what: &str, got: &Tensor, want: &[f32], views: &[Tensor]) {
         let (g, w) = (&got[off..off + v.numel()], &want[off..off + v.numel()]);
         let scale = w.iter().fold(0f32, |m, x| m.max(x.abs()));
         for (i, (a, b)) in g.iter().zip(w).enumerate() {
-            assert!((a - b).abs() <= 1e-4 * scale + 1e-7, "{what} tensor {k} [{i}]: {a} by hand vs {b} by autograd (scale {scale})");
+            assert!(
+                (a - b).abs() <= 1e-4 * scale + 1e-7,
+                "{what} tensor {k} [{i}]: {a} by hand vs {b} by autograd (scale {scale})"
+            );
         }
         off += v.numel();
     }
@@ -88,7 +91,9 @@ fn the_one_pass_cpu_adam_is_the_torch_operation_adam() {
         unsafe { FlatAdam::apply(fused.next_step(), x, Some((ta.shallow_clone(), 0.05))) };
         FlatAdam::apply_torch(reference.next_step(), y, Some((tb.shallow_clone(), 0.05)));
     }
-    for (what, x, y) in [("parameters", &a, &b), ("m", &fused.m, &reference.m), ("v", &fused.v, &reference.v), ("target", &ta, &tb)] {
+    for (what, x, y) in
+        [("parameters", &a, &b), ("m", &fused.m, &reference.m), ("v", &fused.v, &reference.v), ("target", &ta, &tb)]
+    {
         let (x, y) = (to_vec(x), to_vec(y));
         let scale = y.iter().fold(0f32, |m, v| m.max(v.abs()));
         for (i, (p, q)) in x.iter().zip(&y).enumerate() {
@@ -140,7 +145,8 @@ fn the_hand_written_gradients_are_autograds() {
         let params = SacParams { lr: 1e-2, gamma: 0.99, tau: 0.05, direction, kappa };
         let mut sac = Sac::new(layout, params, cpu(), 5).unwrap();
         // Move every network off its initialisation (target != critic, alpha != 1).
-        let best = sac.constant(&sac.actor_blob()[..layout.individual_len()].iter().map(|v| v + 0.01).collect::<Vec<_>>());
+        let best =
+            sac.constant(&sac.actor_blob()[..layout.individual_len()].iter().map(|v| v + 0.01).collect::<Vec<_>>());
         for _ in 0..5 {
             sac.update(&batch, Some(&best));
         }
@@ -157,7 +163,11 @@ fn the_hand_written_gradients_are_autograds() {
         let sample = Squashed::new(&now.mean, &now.log_std, &eps);
         let step = sac.critic_opt.next_step();
         let (critic_loss, at_pi) = sac.critic_step(&batch, &sac.target_value(&batch, alpha, &next), &sample.a, step);
-        assert!((critic_loss - loss.double_value(&[])).abs() <= 1e-5 * critic_loss.abs(), "critic loss {critic_loss} vs {}", loss.double_value(&[]));
+        assert!(
+            (critic_loss - loss.double_value(&[])).abs() <= 1e-5 * critic_loss.abs(),
+            "critic loss {critic_loss} vs {}",
+            loss.double_value(&[])
+        );
         assert_close("critic", &sac.critic.grad, &flat_gradient(&loss, &critic), &sac.critic.views);
         // The Polyak update, on the stepped critics: target <- target + tau (critic - target).
         let polyak = &target + (&sac.critic.flat - &target) * 0.05;
@@ -165,7 +175,8 @@ fn the_hand_written_gradients_are_autograds() {
         assert!(to_vec(&sac.target.flat) != to_vec(&target), "the target moved");
 
         // The actor's gradient through the stepped critics, with the direction term.
-        let step = sac.actor_gradient(&batch, alpha, &now, &sample, at_pi, (direction != Direction::None).then_some(&best));
+        let step =
+            sac.actor_gradient(&batch, alpha, &now, &sample, at_pi, (direction != Direction::None).then_some(&best));
         let actor = leaves(&sac.actor);
         let guide = (direction != Direction::None).then_some((&best, direction, kappa));
         let (loss, logp_mean) = reference::actor_loss(&actor, &sac.critic.views, &batch, &eps, alpha, guide);
@@ -180,8 +191,13 @@ fn the_hand_written_gradients_are_autograds() {
         // The temperature: d/dlog_alpha of -log_alpha (log pi + target entropy).
         let log_alpha = Tensor::from_slice(&[sac.log_alpha]).set_requires_grad(true);
         let (_, logp) = reference::sample(&now.mean, &now.log_std, &eps);
-        let want = flat_gradient(&reference::temperature_loss(&log_alpha, &logp, sac.target_entropy), &[log_alpha])[0] as f64;
-        assert!(close(-(step.logp_mean + sac.target_entropy), want), "alpha gradient {} vs {want}", -(step.logp_mean + sac.target_entropy));
+        let want =
+            flat_gradient(&reference::temperature_loss(&log_alpha, &logp, sac.target_entropy), &[log_alpha])[0] as f64;
+        assert!(
+            close(-(step.logp_mean + sac.target_entropy), want),
+            "alpha gradient {} vs {want}",
+            -(step.logp_mean + sac.target_entropy)
+        );
     }
 }
 
@@ -198,9 +214,15 @@ fn the_checkpoint_keeps_the_fused_critic_order() {
     sac.update(&batches[0], None);
     let state = sac.state();
     let x = Tensor::cat(&[&batches[1].obs, &batches[1].act], 1);
-    let fused_shapes: Vec<Vec<i64>> =
-        networks::critic_layers(&layout).iter().flat_map(|&(i, o)| [vec![2, i as i64, o as i64], vec![2, 1, o as i64]]).collect();
-    for (what, fused, ours) in [("critic", &state.critic, &sac.critic.flat), ("target", &state.target, &sac.target.flat), ("critic's m", &state.critic_opt.m, &sac.critic_opt.m)] {
+    let fused_shapes: Vec<Vec<i64>> = networks::critic_layers(&layout)
+        .iter()
+        .flat_map(|&(i, o)| [vec![2, i as i64, o as i64], vec![2, 1, o as i64]])
+        .collect();
+    for (what, fused, ours) in [
+        ("critic", &state.critic, &sac.critic.flat),
+        ("target", &state.target, &sac.target.flat),
+        ("critic's m", &state.critic_opt.m, &sac.critic_opt.m),
+    ] {
         let views = split(&Tensor::from_slice(fused), &fused_shapes);
         let mine = split(ours, &sac.critic.views.iter().map(Tensor::size).collect::<Vec<_>>());
         for j in 0..2i64 {
@@ -239,7 +261,12 @@ fn the_cpu_loops_are_the_torch_operations() {
             assert!((p - q).abs() <= 2e-6 * q.abs().max(1.0), "{what}[{i}]: {p} by the loop vs {q} by torch");
         }
     };
-    for (what, x, y) in [("a", &cpu.a, &torch.a), ("logp", &cpu.logp, &torch.logp), ("noise", &cpu.noise, &torch.noise), ("inside", &cpu.inside, &torch.inside)] {
+    for (what, x, y) in [
+        ("a", &cpu.a, &torch.a),
+        ("logp", &cpu.logp, &torch.logp),
+        ("noise", &cpu.noise, &torch.noise),
+        ("inside", &cpu.inside, &torch.inside),
+    ] {
         close(what, x, y);
     }
     let inside = to_vec(&cpu.inside);
@@ -248,7 +275,8 @@ fn the_cpu_loops_are_the_torch_operations() {
     // the batch, a width with a tail past the last sixteen), is torch's row scatter, squash
     // backward, heads' product and ReLU mask.
     let width = 24;
-    let (h2, w_mean, w_log_std) = (normal(&mut rng, &[rows, width]), normal(&mut rng, &[dims, width]), normal(&mut rng, &[dims, width]));
+    let (h2, w_mean, w_log_std) =
+        (normal(&mut rng, &[rows, width]), normal(&mut rng, &[dims, width]), normal(&mut rng, &[dims, width]));
     let da = normal(&mut rng, &[rows, dims]);
     let partition = RowPartition::by(rows as usize, |r| r % 3 != 1);
     let mut sides = HeadGradients::sides(&partition, &cpu, &w_mean, &w_log_std, &h2);
@@ -261,16 +289,25 @@ fn the_cpu_loops_are_the_torch_operations() {
     let (du_t, dls_t) = cpu.backward(&da_torch, 0.01);
     close("du", &du, &du_t);
     close("dlog_std", &dls, &dls_t);
-    let dz2_t = h2.threshold_backward(&Tensor::cat(&[&du_t, &dls_t], 1).mm(&Tensor::cat(&[&w_mean, &w_log_std], 0)), 0.0);
+    let dz2_t =
+        h2.threshold_backward(&Tensor::cat(&[&du_t, &dls_t], 1).mm(&Tensor::cat(&[&w_mean, &w_log_std], 0)), 0.0);
     for (i, (p, q)) in to_vec(&dz2).iter().zip(to_vec(&dz2_t)).enumerate() {
         // Sums of 2|A| products, each by its own order.
         assert!((p - q).abs() <= 1e-5 * q.abs().max(1.0), "dz2[{i}]: {p} by the loop vs {q} by torch");
     }
     assert!(to_vec(&dz2).contains(&0.0) && to_vec(&h2).iter().any(|&h| h > 0.0), "the mask both passes and stops");
     let (q0, q1) = (normal(&mut rng, &[rows]), normal(&mut rng, &[rows]));
-    let _ = q1.narrow(0, 0, 3).copy_(&q0.narrow(0, 0, 3));
-    let (loop_q, torch_q) = (ClippedQ::new(&q0, &q1, &cpu.logp, 0.2), ClippedQ::new(&q0.copy().set_requires_grad(true), &q1, &cpu.logp, 0.2));
-    assert!((loop_q.loss - torch_q.loss).abs() <= 1e-5 * torch_q.loss.abs().max(1.0), "loss {} vs {}", loop_q.loss, torch_q.loss);
+    q1.narrow(0, 0, 3).copy_(&q0.narrow(0, 0, 3));
+    let (loop_q, torch_q) = (
+        ClippedQ::new(&q0, &q1, &cpu.logp, 0.2),
+        ClippedQ::new(&q0.copy().set_requires_grad(true), &q1, &cpu.logp, 0.2),
+    );
+    assert!(
+        (loop_q.loss - torch_q.loss).abs() <= 1e-5 * torch_q.loss.abs().max(1.0),
+        "loss {} vs {}",
+        loop_q.loss,
+        torch_q.loss
+    );
     assert!((loop_q.logp_mean - torch_q.logp_mean).abs() <= 1e-5 * torch_q.logp_mean.abs().max(1.0));
     for j in 0..2 {
         assert_eq!(loop_q.rows.side(j), torch_q.rows.side(j), "the rows where critic {j} is the minimum");
@@ -285,7 +322,11 @@ fn the_cpu_loops_are_the_torch_operations() {
     let _ = q0.narrow(0, 5, 1).fill_(f64::NAN);
     let _ = q1.narrow(0, 6, 1).fill_(f64::NAN);
     let y = to_vec(&soft_target(&batch, [&q0, &q1], &cpu.logp, 0.99, 0.2));
-    assert_loop_is_torch("y", &y, &to_vec(&soft_target(&batch, [&q0.copy().set_requires_grad(true), &q1], &cpu.logp, 0.99, 0.2).detach()));
+    assert_loop_is_torch(
+        "y",
+        &y,
+        &to_vec(&soft_target(&batch, [&q0.copy().set_requires_grad(true), &q1], &cpu.logp, 0.99, 0.2).detach()),
+    );
     assert!(y[5].is_nan() && y[6].is_nan(), "a NaN in either critic gives a NaN target");
 }
 
@@ -317,12 +358,21 @@ fn the_cpu_critic_loops_are_the_torch_operations() {
     let mut rng = NoiseRng::new(21);
     for (hidden, acts) in [([32, 24], 3), ([20, 13], 5), ([16, 8], 1)] {
         let layout = PolicyLayout { obs_dim: 4, act_dim: acts, hidden };
-        let mut sac = Sac::new(layout, SacParams { lr: 1e-3, gamma: 0.99, tau: 0.1, direction: Direction::None, kappa: 0.0 }, cpu(), 8).unwrap();
+        let mut sac = Sac::new(
+            layout,
+            SacParams { lr: 1e-3, gamma: 0.99, tau: 0.1, direction: Direction::None, kappa: 0.0 },
+            cpu(),
+            8,
+        )
+        .unwrap();
         sac.update(&random_batch(&layout, 30, &mut rng), None);
         let x = normal(&mut rng, &[30, (4 + acts) as i64]);
         let (q, pass) = sac.critics[1].forward(&x);
         let y = normal(&mut rng, &[30]);
-        let (cpu, torch) = (sac.critics[1].output_grads(&q, &y, &pass), sac.critics[1].output_grads(&q.copy().set_requires_grad(true), &y, &pass));
+        let (cpu, torch) = (
+            sac.critics[1].output_grads(&q, &y, &pass),
+            sac.critics[1].output_grads(&q.copy().set_requires_grad(true), &y, &pass),
+        );
         assert!((cpu.0 - torch.0).abs() <= 1e-5 * torch.0, "fit loss {} by the loop vs {} by torch", cpu.0, torch.0);
         for (what, c, t) in [("dL/dQ", &cpu.1, &torch.1), ("dL/dz2", &cpu.2, &torch.2)] {
             assert_eq!(c.size(), t.size(), "{what}'s shape");
@@ -334,7 +384,10 @@ fn the_cpu_critic_loops_are_the_torch_operations() {
             assert_eq!(cpu.size(), [rows.len() as i64, acts as i64]);
             let (cpu, torch) = (to_vec(&cpu), to_vec(&torch));
             for (i, (p, q)) in cpu.iter().zip(&torch).enumerate() {
-                assert!((p - q).abs() <= 1e-5 * q.abs().max(1e-3), "dL/da[{i}] at {hidden:?}: {p} by the loops vs {q} by torch");
+                assert!(
+                    (p - q).abs() <= 1e-5 * q.abs().max(1e-3),
+                    "dL/da[{i}] at {hidden:?}: {p} by the loops vs {q} by torch"
+                );
             }
         }
     }
@@ -343,7 +396,11 @@ fn the_cpu_critic_loops_are_the_torch_operations() {
     let w = std::array::from_fn(|j| &w[j][..]);
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
-        assert_eq!(unsafe { kernels::lane_sums_avx2(&d, w) }, lane_sums_portable(&d, w), "AVX2 and portable lane sums differ");
+        assert_eq!(
+            unsafe { kernels::lane_sums_avx2(&d, w) },
+            lane_sums_portable(&d, w),
+            "AVX2 and portable lane sums differ"
+        );
     }
 }
 
@@ -424,14 +481,16 @@ mod miri {
         kernels::head_row(&g, &heads, &h, &mut fast);
         kernels::head_row_values(&g, &heads, &h, &mut plain);
         assert_eq!(fast, plain);
-        assert!(fast.iter().any(|&v| v == 0.0) && fast.iter().any(|&v| v != 0.0), "the mask both passes and stops");
+        assert!(fast.contains(&0.0) && fast.iter().any(|&v| v != 0.0), "the mask both passes and stops");
         // dL/da by rows: the lane sums, their tail and the mask, against a plain sum.
         let rows = [0i64, 2];
         let h1 = ramp(3 * width, 20.0);
         let mut dz1 = ramp(2 * width, 5.0);
         let w_a = ramp(acts * width, 60.0);
         let mut out = vec![0f32; 2 * acts];
-        let masked: Vec<f32> = (0..2 * width).map(|i| if h1[rows[i / width] as usize * width + i % width] > 0.0 { dz1[i] } else { 0.0 }).collect();
+        let masked: Vec<f32> = (0..2 * width)
+            .map(|i| if h1[rows[i / width] as usize * width + i % width] > 0.0 { dz1[i] } else { 0.0 })
+            .collect();
         kernels::action_rows(&rows, width, &h1, &mut dz1, &w_a, &mut out);
         assert_eq!(dz1, masked, "the mask, in place");
         for r in 0..2 {

@@ -78,7 +78,11 @@ impl Default for Helper {
 /// When `a` is done and the helper has not started `b` (its core taken by a worker process, or
 /// its wake-up late), this thread takes `b` back and runs it itself rather than wait for the
 /// helper's turn. A panic in `b` comes back as a panic here.
-pub fn join<A, B: Send + 'static>(helper: Option<&Helper>, a: impl FnOnce() -> A, b: impl FnOnce() -> B + Send + 'static) -> (A, B) {
+pub fn join<A, B: Send + 'static>(
+    helper: Option<&Helper>,
+    a: impl FnOnce() -> A,
+    b: impl FnOnce() -> B + Send + 'static,
+) -> (A, B) {
     let Some(helper) = helper else {
         let a = a();
         return (a, b());
