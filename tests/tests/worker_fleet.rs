@@ -160,7 +160,18 @@ fn sigterm_stops_a_learner_waiting_for_workers() {
         let path = dir.join(format!("{name}.log"));
         let mut l = Process::spawn(
             Command::new(bin("aerl"))
-                .args(["train", "--preset", "es", "--env", "Swimmer-v5", "--generations", "100", "--set", "hidden=8"])
+                // Short episodes: the learner runs the generation's episodes itself on the way out.
+                .args([
+                    "train",
+                    "--preset",
+                    "es",
+                    "--env",
+                    "InvertedPendulum-v5",
+                    "--generations",
+                    "100",
+                    "--set",
+                    "hidden=8",
+                ])
                 .args(["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{}", free_port()), "--run-dir"])
                 .arg(dir.join(&name))
                 .env("RUST_BACKTRACE", "1")

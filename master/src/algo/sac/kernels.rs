@@ -6,7 +6,10 @@
 //!
 //! # Safety
 //!
-//! All the unsafe code of the SAC learner is in this file, behind three rules.
+//! The SAC learner's unsafe primitives are in this file: the tensor views ([`values`],
+//! [`values_mut`]) and the row split ([`SideRows`]). Every `unsafe` block elsewhere in the module
+//! calls one of them (or `networks::FlatAdam::apply`, built on them) and names the rule below
+//! that it keeps.
 //!
 //! 1. **Reading a tensor** ([`values`]): no thread writes the values while the slice lives. In an
 //!    update, what two threads read at once (the batch, the actor's pass and sample, a critic's

@@ -25,15 +25,23 @@ use anyhow::Context;
 use crate::algo::adam::Adam;
 use crate::algo::adaptive::Adaptive;
 use crate::algo::es::{Member, NoiseTable, centered_ranks, gradient};
-use crate::algo::population::{Composition, Kind, Slot, ranks};
+use crate::algo::population::{Kind, ranks};
 use crate::algo::replay::{Replay, Source};
 use crate::algo::sac::networks::uniform_init;
-use crate::algo::sac::{Direction, Sac, SacParams, UpdateStats};
+use crate::algo::sac::{Sac, SacParams};
 use crate::algo::schedule::mutation_rate;
 use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
 use crate::learner::LearnerDevice;
 use crate::outputs::metrics::{Metrics, Row};
 use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
+
+mod checkpoint;
+mod compose;
+mod sac_phase;
+
+pub use self::checkpoint::TrainerState;
+use self::compose::Composed;
+use self::sac_phase::PhaseStats;
 
 /// Streams of the run seed (`derive_seed(seed, stream)`), one per use, so that adding draws to
 /// one never shifts another.
@@ -48,30 +56,6 @@ mod stream {
     /// Episode seeds of the ES mean's evaluations, one per generation (`derive_seed(stream, g)`),
     /// so that evaluating it or not draws nothing from any other stream.
     pub const MEAN_EVAL: u64 = 8;
-}
-
-/// Everything a checkpoint holds: with the run's config, the run continues exactly from here.
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-pub struct TrainerState {
-    pub generation: u64,
-    pub env_steps: u64,
-    pub eval_steps: u64,
-    /// Wall time spent so far, so that resumed rows continue the clock.
-    pub wall_time_s: f64,
-    pub mean: Vec<f32>,
-    pub es_adam: Adam,
-    pub elites: Vec<Vec<f32>>,
-    pub n_rl: usize,
-    pub rl_flag: u32,
-    pub lambda: f64,
-    pub noise_rng: NoiseRng,
-    pub env_rng: NoiseRng,
-    pub cx_rng: NoiseRng,
-    pub explore_rng: NoiseRng,
-    pub best: Option<(f64, Vec<f32>)>,
-    pub last_best: Vec<f32>,
-    pub sac: Option<crate::algo::sac::SacState>,
-    pub replay: Option<crate::algo::replay::ReplayState>,
 }
 
 /// The learner's whole state and the loop.
@@ -181,100 +165,6 @@ impl<E: Evaluator> Trainer<E> {
         })
     }
 
-    /// Continues the run in `run_dir` from `state`, read from `checkpoint` (see
-    /// [`crate::outputs::checkpoint::read`], which checks it against the run's config): the config is the
-    /// run's `config.toml`, and `metrics.jsonl` is cut back to the checkpoint's generation.
-    pub fn resume(
-        device: LearnerDevice,
-        evaluator: E,
-        run_dir: &Path,
-        state: TrainerState,
-        checkpoint: &Path,
-    ) -> anyhow::Result<Self> {
-        let (cfg, _) = crate::outputs::run_config(run_dir)?;
-        let mut t = Trainer::new(cfg, device, evaluator, None)?;
-        t.restore(state)?;
-        // Keep the rows of the generations the checkpoint holds; later rows are recomputed.
-        t.metrics = Some(
-            Metrics::resume(run_dir, t.generation)
-                .with_context(|| format!("resuming from {}", checkpoint.display()))?,
-        );
-        t.run_dir = Some(run_dir.to_path_buf());
-        Ok(t)
-    }
-
-    /// The whole state, as a checkpoint stores it. A next generation composed ahead is not
-    /// stored: the random streams are stored as they were before it, so that resuming composes
-    /// it again, the same.
-    pub fn state(&self) -> TrainerState {
-        let [noise_rng, env_rng, cx_rng] = match &self.pending {
-            Some(p) => p.streams_before.clone(),
-            None => [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()],
-        };
-        TrainerState {
-            generation: self.generation,
-            env_steps: self.env_steps,
-            eval_steps: self.eval_steps,
-            wall_time_s: self.started.elapsed().as_secs_f64(),
-            mean: self.mean.clone(),
-            es_adam: self.es_adam.clone(),
-            elites: self.elites.iter().map(|e| e.values.to_vec()).collect(),
-            n_rl: self.n_rl,
-            rl_flag: self.rl_flag,
-            lambda: self.lambda,
-            noise_rng,
-            env_rng,
-            cx_rng,
-            explore_rng: self.explore_rng.clone(),
-            best: self.best.clone(),
-            last_best: self.last_best.clone(),
-            sac: self.sac.as_ref().map(Sac::state),
-            replay: self.replay.as_ref().map(Replay::state),
-        }
-    }
-
-    fn restore(&mut self, s: TrainerState) -> anyhow::Result<()> {
-        anyhow::ensure!(s.mean.len() == self.layout.individual_len(), "checkpoint's ES mean does not fit this network");
-        anyhow::ensure!(s.sac.is_some() == self.sac.is_some(), "checkpoint and config disagree on whether SAC runs");
-        if let (Some(sac), Some(state)) = (self.sac.as_mut(), s.sac.as_ref()) {
-            sac.restore(state)?;
-        }
-        self.replay = s.replay.map(Replay::from_state).transpose()?;
-        self.generation = s.generation;
-        self.env_steps = s.env_steps;
-        self.eval_steps = s.eval_steps;
-        self.started = Instant::now() - std::time::Duration::from_secs_f64(s.wall_time_s.max(0.0));
-        self.mean = s.mean;
-        self.es_adam = s.es_adam;
-        // Elites resumed go out as blobs of their own (their recipes are not checkpointed).
-        self.elites = s.elites.into_iter().map(Base::from).collect();
-        anyhow::ensure!(
-            self.elites.iter().all(|e| e.len() == self.layout.individual_len()),
-            "checkpoint's elites do not fit this network"
-        );
-        self.n_rl = s.n_rl;
-        self.rl_flag = s.rl_flag;
-        self.lambda = s.lambda;
-        self.noise_rng = s.noise_rng;
-        self.env_rng = s.env_rng;
-        self.cx_rng = s.cx_rng;
-        self.explore_rng = s.explore_rng;
-        self.pending = None;
-        self.best = s.best;
-        self.last_best = s.last_best;
-        Ok(())
-    }
-
-    /// Writes a checkpoint of the current state into the run directory, and the policies as
-    /// they are now (see [`Trainer::write_policies`]).
-    pub fn checkpoint(&self) -> anyhow::Result<Option<PathBuf>> {
-        let Some(dir) = &self.run_dir else { return Ok(None) };
-        let (_, hash) = crate::outputs::run_config(dir)?;
-        let path = crate::outputs::checkpoint::write(dir, self.generation, hash, &self.state())?;
-        self.write_policies()?;
-        Ok(Some(path))
-    }
-
     /// Generations done.
     pub fn generation(&self) -> u64 {
         self.generation
@@ -372,59 +262,6 @@ impl<E: Evaluator> Trainer<E> {
         self.env_steps += steps;
         self.eval_steps += steps;
         Ok(out)
-    }
-
-    /// Composes the population of the coming generation (`N_RL` as decided, the elites and ES
-    /// mean as updated) and submits its ES and crossover individuals at once: they do not depend
-    /// on the SAC phase. The RL individuals get the actor's parameters when the generation starts.
-    ///
-    /// Each mirrored group (see [`Composition::slots`]) has one base vector, one noise seed and
-    /// (with `shared_episode_seed`) one episode seed, so that a pair's `(u+ - u-) eps` is a
-    /// finite difference around its base. Crossover group `j` is `crossover(elite_j, ES mean)`
-    /// with the mask of one seed from the crossover stream; its task names it by that recipe.
-    fn compose(&mut self) -> anyhow::Result<Composed> {
-        let streams_before = [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()];
-        let cfg = &self.cfg;
-        let comp = Composition::new(cfg.n_all, self.n_rl, cfg.crossover_fraction)?;
-        let lambda = self.lambda as f32;
-        let record = self.sac.is_some() && cfg.replay_source == ReplaySource::All;
-        // The groups of each kind: base (the RL ones are filled in later), noise seed, episode seed.
-        let mean = Base::from(self.mean.as_slice());
-        let mut groups: Vec<Vec<(Base, u64, u64)>> = Vec::with_capacity(3);
-        for kind in Kind::ALL {
-            let mut of_kind = Vec::with_capacity(comp.groups(kind));
-            for j in 0..comp.groups(kind) {
-                let base = match (kind, self.elites.get(j)) {
-                    (Kind::Crossover, Some(elite)) => {
-                        Base::crossover(elite, &mean, self.cx_rng.next_u64(), &self.layout)
-                    }
-                    // Generation 0 has no elites yet: its crossover individuals start from the mean.
-                    _ => mean.clone(),
-                };
-                of_kind.push((base, self.noise_rng.next_u64(), self.env_rng.next_u64()));
-            }
-            groups.push(of_kind);
-        }
-        let slots = comp.slots();
-        let tasks: Vec<EvalTask> = slots
-            .iter()
-            .map(|slot| {
-                let (blob, noise_seed, pair_env_seed) = &groups[slot.kind as usize][slot.group];
-                // Without a shared episode seed, the `-eps` half of a pair draws its own.
-                let own = !cfg.shared_episode_seed && slot.sign < 0.0;
-                EvalTask {
-                    blob: blob.clone(),
-                    noise_seed: *noise_seed,
-                    sign: slot.sign,
-                    lambda,
-                    mode: Mode::Deterministic,
-                    env_seed: if own { self.env_rng.next_u64() } else { *pair_env_seed },
-                    record,
-                }
-            })
-            .collect();
-        let rest = self.evaluator.submit(tasks[comp.rl..].to_vec())?;
-        Ok(Composed { comp, slots, tasks, rest, streams_before })
     }
 
     fn population_generation(&mut self) -> anyhow::Result<Row> {
@@ -584,49 +421,6 @@ impl<E: Evaluator> Trainer<E> {
         })
     }
 
-    /// Submits a SAC phase's exploration episodes of the actor (uniform random actions until the
-    /// replay holds `start_steps` transitions).
-    fn explore(&mut self) -> anyhow::Result<Batch> {
-        let replay_len = self.replay.as_ref().unwrap().len();
-        let mode = if replay_len < self.cfg.start_steps { Mode::Random } else { Mode::Stochastic };
-        let blob = Base::from(self.sac.as_ref().unwrap().actor_blob());
-        let tasks: Vec<EvalTask> = (0..self.cfg.sac_explore_episodes)
-            .map(|_| EvalTask::unmutated(blob.clone(), mode, self.explore_rng.next_u64(), true))
-            .collect();
-        self.evaluator.submit(tasks)
-    }
-
-    /// The rest of a SAC phase: collects the exploration episodes, then runs
-    /// `generations_owed x sac_updates_per_phase` updates (0: one per exploration step) once the
-    /// replay holds `start_steps` transitions, the first `direction_steps` of them directed
-    /// towards this generation's best individual.
-    fn train(&mut self, exploration: Batch, generations_owed: u64) -> anyhow::Result<PhaseStats> {
-        let explored: u64 = self.collect(exploration, |_| Source::Exploration)?.iter().map(|r| r.steps as u64).sum();
-        let updates = if self.cfg.sac_updates_per_phase == 0 {
-            explored
-        } else {
-            generations_owed * self.cfg.sac_updates_per_phase
-        };
-        let mut stats = PhaseStats::default();
-        if self.replay.as_ref().unwrap().len() < self.cfg.start_steps {
-            return Ok(stats);
-        }
-        let sac = self.sac.as_mut().unwrap();
-        // phi_best is frozen for the phase (a constant, no gradient).
-        let directed = self.cfg.direction != Direction::None && self.cfg.uses_population();
-        let best = directed.then(|| sac.constant(&self.last_best));
-        let replay = self.replay.as_mut().unwrap();
-        let t = Instant::now();
-        for u in 0..updates {
-            let batch = replay.sample(self.cfg.batch_size, sac.device);
-            let guide = if u < self.cfg.direction_steps { best.as_ref() } else { None };
-            let s = sac.update(&batch, guide);
-            stats.add(&s, guide.is_some());
-        }
-        stats.seconds = t.elapsed().as_secs_f64();
-        Ok(stats)
-    }
-
     /// Eq. 13, or ESAC's AMT every `amt_every` generations.
     fn update_lambda(&mut self, u: &[f32]) {
         let cfg = &self.cfg;
@@ -690,67 +484,5 @@ impl<E: Evaluator> Trainer<E> {
             workers: self.evaluator.slots(),
             wire: self.evaluator.counters(),
         }
-    }
-
-    /// Writes the run's policies (each an individual: trunk + mean head, `tanh(mean)` actions):
-    /// - `final_policy.safetensors`: the latest generation's best individual (`sac`: the actor's);
-    /// - `best_policy.safetensors`: the best individual seen (by its one training episode);
-    /// - `actor_policy.safetensors`: the SAC actor's deterministic policy (presets with SAC);
-    /// - `mean_policy.safetensors`: the ES mean, unmutated (presets with a population).
-    pub fn write_policies(&self) -> anyhow::Result<()> {
-        let Some(dir) = &self.run_dir else { return Ok(()) };
-        let write = |name: &str, individual: &[f32]| {
-            crate::outputs::policy_file::write(&dir.join(name), self.layout, individual, self.env_id())
-        };
-        write("final_policy.safetensors", &self.last_best)?;
-        if let Some((_, best)) = &self.best {
-            write("best_policy.safetensors", best)?;
-        }
-        if let Some(sac) = &self.sac {
-            write("actor_policy.safetensors", &sac.actor_blob()[..self.layout.individual_len()])?;
-        }
-        if self.cfg.uses_population() {
-            write("mean_policy.safetensors", &self.mean)?;
-        }
-        Ok(())
-    }
-}
-
-/// A generation composed ahead: its tasks (the RL ones still without the actor), the batch of
-/// its ES and crossover tasks, and the random streams as they were before it was composed.
-struct Composed {
-    comp: Composition,
-    slots: Vec<Slot>,
-    tasks: Vec<EvalTask>,
-    rest: Batch,
-    streams_before: [NoiseRng; 3],
-}
-
-/// Sums of a phase's update statistics.
-#[derive(Clone, Copy, Debug, Default)]
-struct PhaseStats {
-    updates: u64,
-    critic: f64,
-    actor: f64,
-    alpha: f64,
-    directed: u64,
-    direction: f64,
-    /// Wall time of the updates.
-    seconds: f64,
-}
-
-impl PhaseStats {
-    fn add(&mut self, s: &UpdateStats, directed: bool) {
-        self.updates += 1;
-        self.critic += s.critic_loss;
-        self.actor += s.actor_loss;
-        self.alpha += s.alpha_loss;
-        if directed {
-            self.directed += 1;
-            self.direction += s.direction;
-        }
-    }
-    fn mean(&self, sum: f64) -> f64 {
-        if self.updates == 0 { 0.0 } else { sum / self.updates as f64 }
     }
 }

@@ -1,0 +1,160 @@
+//! What a checkpoint holds of the generation loop ([`TrainerState`]: the ES mean and its Adam,
+//! the elites, `N_RL`, `RL_Flag`, lambda, every random stream, the counters, SAC and its replay),
+//! writing one with the run's policies, and continuing a run from one exactly.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+
+use super::Trainer;
+use crate::algo::adam::Adam;
+use crate::algo::replay::Replay;
+use crate::algo::sac::Sac;
+use crate::learner::LearnerDevice;
+use crate::outputs::metrics::Metrics;
+use crate::runtime::evaluator::{Base, Evaluator};
+use aerl_proto::noise::NoiseRng;
+
+/// Everything a checkpoint holds: with the run's config, the run continues exactly from here.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct TrainerState {
+    pub generation: u64,
+    pub env_steps: u64,
+    pub eval_steps: u64,
+    /// Wall time spent so far, so that resumed rows continue the clock.
+    pub wall_time_s: f64,
+    pub mean: Vec<f32>,
+    pub es_adam: Adam,
+    pub elites: Vec<Vec<f32>>,
+    pub n_rl: usize,
+    pub rl_flag: u32,
+    pub lambda: f64,
+    pub noise_rng: NoiseRng,
+    pub env_rng: NoiseRng,
+    pub cx_rng: NoiseRng,
+    pub explore_rng: NoiseRng,
+    pub best: Option<(f64, Vec<f32>)>,
+    pub last_best: Vec<f32>,
+    pub sac: Option<crate::algo::sac::SacState>,
+    pub replay: Option<crate::algo::replay::ReplayState>,
+}
+
+impl<E: Evaluator> Trainer<E> {
+    /// Continues the run in `run_dir` from `state`, read from `checkpoint` (see
+    /// [`crate::outputs::checkpoint::read`], which checks it against the run's config): the config is the
+    /// run's `config.toml`, and `metrics.jsonl` is cut back to the checkpoint's generation.
+    pub fn resume(
+        device: LearnerDevice,
+        evaluator: E,
+        run_dir: &Path,
+        state: TrainerState,
+        checkpoint: &Path,
+    ) -> anyhow::Result<Self> {
+        let (cfg, _) = crate::outputs::run_config(run_dir)?;
+        let mut t = Trainer::new(cfg, device, evaluator, None)?;
+        t.restore(state)?;
+        // Keep the rows of the generations the checkpoint holds; later rows are recomputed.
+        t.metrics = Some(
+            Metrics::resume(run_dir, t.generation)
+                .with_context(|| format!("resuming from {}", checkpoint.display()))?,
+        );
+        t.run_dir = Some(run_dir.to_path_buf());
+        Ok(t)
+    }
+
+    /// The whole state, as a checkpoint stores it. A next generation composed ahead is not
+    /// stored: the random streams are stored as they were before it, so that resuming composes
+    /// it again, the same.
+    pub fn state(&self) -> TrainerState {
+        let [noise_rng, env_rng, cx_rng] = match &self.pending {
+            Some(p) => p.streams_before.clone(),
+            None => [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()],
+        };
+        TrainerState {
+            generation: self.generation,
+            env_steps: self.env_steps,
+            eval_steps: self.eval_steps,
+            wall_time_s: self.started.elapsed().as_secs_f64(),
+            mean: self.mean.clone(),
+            es_adam: self.es_adam.clone(),
+            elites: self.elites.iter().map(|e| e.values.to_vec()).collect(),
+            n_rl: self.n_rl,
+            rl_flag: self.rl_flag,
+            lambda: self.lambda,
+            noise_rng,
+            env_rng,
+            cx_rng,
+            explore_rng: self.explore_rng.clone(),
+            best: self.best.clone(),
+            last_best: self.last_best.clone(),
+            sac: self.sac.as_ref().map(Sac::state),
+            replay: self.replay.as_ref().map(Replay::state),
+        }
+    }
+
+    fn restore(&mut self, s: TrainerState) -> anyhow::Result<()> {
+        anyhow::ensure!(s.mean.len() == self.layout.individual_len(), "checkpoint's ES mean does not fit this network");
+        anyhow::ensure!(s.sac.is_some() == self.sac.is_some(), "checkpoint and config disagree on whether SAC runs");
+        if let (Some(sac), Some(state)) = (self.sac.as_mut(), s.sac.as_ref()) {
+            sac.restore(state)?;
+        }
+        self.replay = s.replay.map(Replay::from_state).transpose()?;
+        self.generation = s.generation;
+        self.env_steps = s.env_steps;
+        self.eval_steps = s.eval_steps;
+        self.started = Instant::now() - std::time::Duration::from_secs_f64(s.wall_time_s.max(0.0));
+        self.mean = s.mean;
+        self.es_adam = s.es_adam;
+        // Elites resumed go out as blobs of their own (their recipes are not checkpointed).
+        self.elites = s.elites.into_iter().map(Base::from).collect();
+        anyhow::ensure!(
+            self.elites.iter().all(|e| e.len() == self.layout.individual_len()),
+            "checkpoint's elites do not fit this network"
+        );
+        self.n_rl = s.n_rl;
+        self.rl_flag = s.rl_flag;
+        self.lambda = s.lambda;
+        self.noise_rng = s.noise_rng;
+        self.env_rng = s.env_rng;
+        self.cx_rng = s.cx_rng;
+        self.explore_rng = s.explore_rng;
+        self.pending = None;
+        self.best = s.best;
+        self.last_best = s.last_best;
+        Ok(())
+    }
+
+    /// Writes a checkpoint of the current state into the run directory, and the policies as
+    /// they are now (see [`Trainer::write_policies`]).
+    pub fn checkpoint(&self) -> anyhow::Result<Option<PathBuf>> {
+        let Some(dir) = &self.run_dir else { return Ok(None) };
+        let (_, hash) = crate::outputs::run_config(dir)?;
+        let path = crate::outputs::checkpoint::write(dir, self.generation, hash, &self.state())?;
+        self.write_policies()?;
+        Ok(Some(path))
+    }
+
+    /// Writes the run's policies (each an individual: trunk + mean head, `tanh(mean)` actions):
+    /// - `final_policy.safetensors`: the latest generation's best individual (`sac`: the actor's);
+    /// - `best_policy.safetensors`: the best individual seen (by its one training episode);
+    /// - `actor_policy.safetensors`: the SAC actor's deterministic policy (presets with SAC);
+    /// - `mean_policy.safetensors`: the ES mean, unmutated (presets with a population).
+    pub fn write_policies(&self) -> anyhow::Result<()> {
+        let Some(dir) = &self.run_dir else { return Ok(()) };
+        let write = |name: &str, individual: &[f32]| {
+            crate::outputs::policy_file::write(&dir.join(name), self.layout, individual, self.env_id())
+        };
+        write("final_policy.safetensors", &self.last_best)?;
+        if let Some((_, best)) = &self.best {
+            write("best_policy.safetensors", best)?;
+        }
+        if let Some(sac) = &self.sac {
+            write("actor_policy.safetensors", &sac.actor_blob()[..self.layout.individual_len()])?;
+        }
+        if self.cfg.uses_population() {
+            write("mean_policy.safetensors", &self.mean)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,76 @@
+//! Composing a generation (Algorithm 2's population): `N_RL` RL, `N_CX` crossover and the rest
+//! ES individuals, in mirrored groups of one base vector, one noise seed and one episode seed;
+//! its ES and crossover tasks go out at once, since they do not depend on the SAC phase.
+
+use aerl_proto::noise::NoiseRng;
+use aerl_worker::Mode;
+
+use super::Trainer;
+use crate::algo::population::{Composition, Kind, Slot};
+use crate::config::ReplaySource;
+use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
+
+impl<E: Evaluator> Trainer<E> {
+    /// Composes the population of the coming generation (`N_RL` as decided, the elites and ES
+    /// mean as updated) and submits its ES and crossover individuals at once: they do not depend
+    /// on the SAC phase. The RL individuals get the actor's parameters when the generation starts.
+    ///
+    /// Each mirrored group (see [`Composition::slots`]) has one base vector, one noise seed and
+    /// (with `shared_episode_seed`) one episode seed, so that a pair's `(u+ - u-) eps` is a
+    /// finite difference around its base. Crossover group `j` is `crossover(elite_j, ES mean)`
+    /// with the mask of one seed from the crossover stream; its task names it by that recipe.
+    pub(super) fn compose(&mut self) -> anyhow::Result<Composed> {
+        let streams_before = [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()];
+        let cfg = &self.cfg;
+        let comp = Composition::new(cfg.n_all, self.n_rl, cfg.crossover_fraction)?;
+        let lambda = self.lambda as f32;
+        let record = self.sac.is_some() && cfg.replay_source == ReplaySource::All;
+        // The groups of each kind: base (the RL ones are filled in later), noise seed, episode seed.
+        let mean = Base::from(self.mean.as_slice());
+        let mut groups: Vec<Vec<(Base, u64, u64)>> = Vec::with_capacity(3);
+        for kind in Kind::ALL {
+            let mut of_kind = Vec::with_capacity(comp.groups(kind));
+            for j in 0..comp.groups(kind) {
+                let base = match (kind, self.elites.get(j)) {
+                    (Kind::Crossover, Some(elite)) => {
+                        Base::crossover(elite, &mean, self.cx_rng.next_u64(), &self.layout)
+                    }
+                    // Generation 0 has no elites yet: its crossover individuals start from the mean.
+                    _ => mean.clone(),
+                };
+                of_kind.push((base, self.noise_rng.next_u64(), self.env_rng.next_u64()));
+            }
+            groups.push(of_kind);
+        }
+        let slots = comp.slots();
+        let tasks: Vec<EvalTask> = slots
+            .iter()
+            .map(|slot| {
+                let (blob, noise_seed, pair_env_seed) = &groups[slot.kind as usize][slot.group];
+                // Without a shared episode seed, the `-eps` half of a pair draws its own.
+                let own = !cfg.shared_episode_seed && slot.sign < 0.0;
+                EvalTask {
+                    blob: blob.clone(),
+                    noise_seed: *noise_seed,
+                    sign: slot.sign,
+                    lambda,
+                    mode: Mode::Deterministic,
+                    env_seed: if own { self.env_rng.next_u64() } else { *pair_env_seed },
+                    record,
+                }
+            })
+            .collect();
+        let rest = self.evaluator.submit(tasks[comp.rl..].to_vec())?;
+        Ok(Composed { comp, slots, tasks, rest, streams_before })
+    }
+}
+
+/// A generation composed ahead: its tasks (the RL ones still without the actor), the batch of
+/// its ES and crossover tasks, and the random streams as they were before it was composed.
+pub(super) struct Composed {
+    pub(super) comp: Composition,
+    pub(super) slots: Vec<Slot>,
+    pub(super) tasks: Vec<EvalTask>,
+    pub(super) rest: Batch,
+    pub(super) streams_before: [NoiseRng; 3],
+}

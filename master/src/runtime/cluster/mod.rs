@@ -1,0 +1,377 @@
+//! The Zenoh evaluator: rollouts on worker processes, wherever they are.
+//!
+//! The learner's session learns the worker set from liveliness tokens, serves the blobs that the
+//! batches in flight read (content-addressed, fetched once per worker; crossover children go
+//! out as recipes over them, see [`aerl_proto::recipe`]), and one dispatcher thread
+//! hands tasks to free worker slots, re-issues a task whose worker vanished, timed out or
+//! refused it, and counts each result once. Every received message is checked
+//! ([`aerl_proto::messages`]); whatever fails a check is rejected with a log line and a counter,
+//! so a bad worker or a stray client can slow a run down but never change it.
+//!
+//! Results depend only on their task, and batches come back in task order, so a run is the same
+//! whatever the number of workers and the order in which results arrive.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use aerl_proto::keys;
+use aerl_proto::layout::PolicyLayout;
+use aerl_proto::messages::{self, Blob, BlobId, TaskSpec};
+use aerl_worker::{EnvId, Rollout, envs::env_set_id};
+use anyhow::Context;
+use tracing::{debug, info, warn};
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+use crate::runtime::evaluator::{Batch, EvalTask, Evaluator, WireCounters};
+
+mod dispatcher;
+
+use self::dispatcher::Dispatcher;
+
+/// How long a learner told to stop waits for a worker to come back before it runs the episodes
+/// in flight itself.
+const STOP_GRACE: Duration = Duration::from_secs(2);
+
+/// A task refused this many times fails its batch (and the run, with the workers' reasons).
+const MAX_TRIES: u32 = 5;
+/// A worker that refuses this many tasks in a row is no longer used.
+const MAX_REFUSALS_IN_ROW: u32 = 3;
+
+/// What the dispatcher reacts to.
+enum Event {
+    /// A liveliness token appeared (`Put`) or vanished (`Delete`).
+    Liveliness(SampleKind, String),
+    /// A message on the run's result keys.
+    Result(String, Vec<u8>),
+    Submit {
+        batch: u64,
+        specs: Vec<TaskSpec>,
+        done: Sender<anyhow::Result<Vec<Rollout>>>,
+    },
+    /// The learner ran the batch itself: forget its tasks.
+    Cancel(u64),
+    Stop,
+}
+
+/// State shared between the evaluator, the dispatcher and the blob server.
+struct Shared {
+    counters: Mutex<WireCounters>,
+    /// Rollout slots of the usable workers.
+    slots: Mutex<usize>,
+    blobs: Mutex<BlobStore>,
+}
+
+/// Encoded blobs of the tasks in flight, with the number of unfinished tasks reading each; the
+/// last [`BlobStore::RETIRED`] blobs no task reads any more stay served too, because the next
+/// generation's recipes read them again (its elites were built on them) and a worker that has
+/// not cached them must still find them.
+#[derive(Default)]
+struct BlobStore {
+    held: HashMap<BlobId, (Arc<Vec<u8>>, usize)>,
+    /// Blobs with no task reading them, oldest first.
+    retired: VecDeque<BlobId>,
+}
+
+impl BlobStore {
+    /// Blobs of finished tasks kept served: the means and actors of the five generations a
+    /// recipe may reach back (see `aerl_proto::recipe::MAX_RECIPE_STEPS`).
+    const RETIRED: usize = 10;
+
+    fn get(&self, id: &BlobId) -> Option<Arc<Vec<u8>>> {
+        self.held.get(id).map(|(b, _)| b.clone())
+    }
+
+    /// One more task reads blob `id`; `encode` makes its message if it is not held.
+    fn hold(&mut self, id: BlobId, encode: impl FnOnce() -> anyhow::Result<Vec<u8>>) -> anyhow::Result<()> {
+        match self.held.get_mut(&id) {
+            Some((_, refs)) => {
+                if *refs == 0 {
+                    self.retired.retain(|r| *r != id);
+                }
+                *refs += 1;
+            }
+            None => {
+                self.held.insert(id, (Arc::new(encode()?), 1));
+            }
+        }
+        Ok(())
+    }
+
+    /// One task reading blob `id` is done.
+    fn release(&mut self, id: BlobId) {
+        let Some((_, refs)) = self.held.get_mut(&id) else { return };
+        *refs -= 1;
+        if *refs == 0 {
+            self.retired.push_back(id);
+            while self.retired.len() > Self::RETIRED {
+                let old = self.retired.pop_front().unwrap();
+                self.held.remove(&old);
+            }
+        }
+    }
+}
+
+/// The Zenoh evaluator.
+pub struct Cluster {
+    session: Session,
+    run: String,
+    env: EnvId,
+    layout: PolicyLayout,
+    events: Sender<Event>,
+    shared: Arc<Shared>,
+    dispatcher: Option<JoinHandle<()>>,
+    _blob_server: zenoh::query::Queryable<()>,
+    /// Whether dropping this evaluator closes the session.
+    owns_session: bool,
+    /// The MJCF assets, for the episodes the learner runs itself when it stops with no worker.
+    assets: Option<PathBuf>,
+    /// Since when the learner has been told to stop with no worker connected.
+    alone_since: Option<Instant>,
+    /// Submitted batches: where their results come, and their tasks.
+    waiting: HashMap<u64, Waiting>,
+    next_batch: u64,
+    next_task: u64,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+/// A submitted batch: where its results come, and its tasks.
+type Waiting = (Receiver<anyhow::Result<Vec<Rollout>>>, Vec<EvalTask>);
+
+impl Cluster {
+    /// Opens the learner's session with `zenoh` and starts serving; rollouts are of `env` with
+    /// policies of `layout`; a task unanswered after `task_timeout` goes to another worker.
+    pub fn new(
+        zenoh: zenoh::Config,
+        env: EnvId,
+        layout: PolicyLayout,
+        task_timeout: Duration,
+        assets: Option<PathBuf>,
+    ) -> anyhow::Result<Self> {
+        let session = open(zenoh)?;
+        let mut c = Cluster::on_session(&session, env, layout, task_timeout, assets)?;
+        c.owns_session = true;
+        Ok(c)
+    }
+
+    /// An evaluator of its own run on an open `session` (several runs may share one session and
+    /// its workers: an experiment grid). With `assets`, a learner told to stop while no worker is
+    /// connected finishes the generation in flight on its own cores (see [`Evaluator::collect`]).
+    pub fn on_session(
+        session: &Session,
+        env: EnvId,
+        layout: PolicyLayout,
+        task_timeout: Duration,
+        assets: Option<PathBuf>,
+    ) -> anyhow::Result<Self> {
+        let session = session.clone();
+        let run = aerl_worker::session::fresh_id('r');
+        let shared = Arc::new(Shared { counters: Mutex::default(), slots: Mutex::new(0), blobs: Mutex::default() });
+        let (tx, rx) = channel();
+        let zerr = |what: &str, e: zenoh::Error| anyhow::anyhow!("cannot declare the {what}: {e}");
+        let t = Mutex::new(tx.clone());
+        let live = session
+            .liveliness()
+            .declare_subscriber(keys::all_workers())
+            .history(true)
+            .callback(move |s| {
+                let _ = t.lock().unwrap().send(Event::Liveliness(s.kind(), s.key_expr().as_str().to_string()));
+            })
+            .wait()
+            .map_err(|e| zerr("worker liveliness subscriber", e))?;
+        let t = Mutex::new(tx.clone());
+        let results = session
+            .declare_subscriber(keys::results(&run))
+            .callback(move |s| {
+                let _ = t
+                    .lock()
+                    .unwrap()
+                    .send(Event::Result(s.key_expr().as_str().to_string(), s.payload().to_bytes().into_owned()));
+            })
+            .wait()
+            .map_err(|e| zerr("result subscriber", e))?;
+        let blob_server = {
+            let (shared, run) = (shared.clone(), run.clone());
+            session
+                .declare_queryable(keys::blobs(&run))
+                .callback(move |q| {
+                    let id = q.key_expr().as_str().rsplit('/').next().and_then(|s| s.parse::<BlobId>().ok());
+                    let found = id.and_then(|id| shared.blobs.lock().unwrap().get(&id));
+                    match found {
+                        Some(bytes) => {
+                            shared.counters.lock().unwrap().bytes_out += bytes.len() as u64;
+                            let _ = q.reply(q.key_expr().clone(), bytes.as_ref().clone()).wait();
+                        }
+                        None => {
+                            debug!(key = q.key_expr().as_str(), "no such blob (its tasks are done)");
+                            let _ = q.reply_err(format!("run {run} holds no blob at {}", q.key_expr())).wait();
+                        }
+                    }
+                })
+                .wait()
+                .map_err(|e| zerr("blob queryable", e))?
+        };
+        let dispatcher = Dispatcher::new(session.clone(), run.clone(), shared.clone(), task_timeout);
+        let dispatcher = std::thread::Builder::new().name("dispatcher".into()).spawn(move || dispatcher.run(rx))?;
+        info!(run = %run, "learner session open; waiting for workers");
+        Ok(Cluster {
+            session,
+            run,
+            env,
+            layout,
+            events: tx,
+            shared,
+            dispatcher: Some(dispatcher),
+            _blob_server: blob_server,
+            owns_session: false,
+            assets,
+            alone_since: None,
+            waiting: HashMap::new(),
+            next_batch: 0,
+            next_task: 0,
+            _subscribers: vec![live, results],
+        })
+    }
+
+    /// This learner's run id (the namespace of its keys).
+    pub fn run_id(&self) -> &str {
+        &self.run
+    }
+
+    /// The endpoints the learner's session listens on (what workers `--connect` to).
+    pub fn locators(&self) -> Vec<String> {
+        locators(&self.session)
+    }
+
+    /// Registers the blob of `values` for one more task; returns its address.
+    fn hold_blob(&self, values: &[f32]) -> anyhow::Result<BlobId> {
+        let id = BlobId::of(values);
+        self.shared.blobs.lock().unwrap().hold(id, || {
+            let bytes =
+                messages::encode(&self.run, &Blob { id, values: values.to_vec() }).context("cannot encode a blob")?;
+            anyhow::ensure!(
+                bytes.len() <= messages::MAX_BLOB_BYTES,
+                "a blob of {} bytes exceeds the protocol's limit",
+                bytes.len()
+            );
+            Ok(bytes)
+        })?;
+        Ok(id)
+    }
+}
+
+impl Evaluator for Cluster {
+    fn submit(&mut self, tasks: Vec<EvalTask>) -> anyhow::Result<Batch> {
+        // Hash each distinct blob once: tasks and recipes share their blobs' allocations.
+        let mut ids: Vec<(*const f32, BlobId)> = Vec::new();
+        let mut specs = Vec::with_capacity(tasks.len());
+        for t in &tasks {
+            let base = t.blob.recipe.try_map(|values| {
+                let ptr = values.as_ptr();
+                match ids.iter().find(|(p, _)| *p == ptr) {
+                    Some(&(_, id)) => {
+                        self.shared
+                            .blobs
+                            .lock()
+                            .unwrap()
+                            .hold(id, || anyhow::bail!("blob {id} was held for this batch and is gone"))?;
+                        Ok(id)
+                    }
+                    None => {
+                        let id = self.hold_blob(values)?;
+                        ids.push((ptr, id));
+                        Ok::<_, anyhow::Error>(id)
+                    }
+                }
+            })?;
+            specs.push(TaskSpec {
+                id: self.next_task,
+                env: self.env.id().to_string(),
+                env_set: env_set_id(),
+                layout: self.layout,
+                base,
+                noise_seed: t.noise_seed,
+                sign: t.sign,
+                lambda: t.lambda,
+                mode: t.mode,
+                env_seed: t.env_seed,
+                record: t.record,
+            });
+            self.next_task += 1;
+        }
+        self.next_batch += 1;
+        let (done, wait) = channel();
+        self.events
+            .send(Event::Submit { batch: self.next_batch, specs, done })
+            .map_err(|_| anyhow::anyhow!("the dispatcher thread has stopped"))?;
+        self.waiting.insert(self.next_batch, (wait, tasks));
+        Ok(Batch(self.next_batch))
+    }
+
+    /// Waits for the batch's results. When the learner is told to stop (SIGTERM) while no worker
+    /// is connected (an orchestrator stopping the workers first), it runs the batch's episodes on
+    /// its own cores after [`STOP_GRACE`], so that the generation ends and the run checkpoints:
+    /// results depend only on their task, so the run is the same.
+    fn collect(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>> {
+        let (wait, tasks) =
+            self.waiting.remove(&batch.0).with_context(|| format!("batch {} was never submitted", batch.0))?;
+        loop {
+            match wait.recv_timeout(Duration::from_millis(100)) {
+                Ok(result) => return result,
+                Err(RecvTimeoutError::Disconnected) => anyhow::bail!("the dispatcher thread has stopped"),
+                Err(RecvTimeoutError::Timeout) => {}
+            }
+            let alone = aerl_worker::signals::stop_requested() && self.slots() == 0;
+            let Some(assets) = self.assets.clone().filter(|_| alone) else {
+                self.alone_since = None;
+                continue;
+            };
+            // One grace per stop: the generation's later batches (the ES mean's episode) follow at once.
+            if self.alone_since.get_or_insert_with(Instant::now).elapsed() < STOP_GRACE {
+                continue;
+            }
+            warn!(
+                episodes = tasks.len(),
+                "stopping with no worker connected: the learner runs this generation's last episodes itself, then checkpoints"
+            );
+            let _ = self.events.send(Event::Cancel(batch.0));
+            let mut here = crate::runtime::evaluator::InProcess::new(self.env, self.layout, &assets, 0)?;
+            return here.evaluate(tasks);
+        }
+    }
+
+    fn slots(&self) -> usize {
+        *self.shared.slots.lock().unwrap()
+    }
+
+    fn counters(&self) -> WireCounters {
+        *self.shared.counters.lock().unwrap()
+    }
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        let _ = self.events.send(Event::Stop);
+        if let Some(d) = self.dispatcher.take() {
+            let _ = d.join();
+        }
+        self._subscribers.clear();
+        if self.owns_session {
+            let _ = self.session.close().wait();
+        }
+    }
+}
+
+/// Opens the learner's session.
+pub fn open(zenoh: zenoh::Config) -> anyhow::Result<Session> {
+    zenoh::open(zenoh).wait().map_err(|e| anyhow::anyhow!("cannot open the learner's Zenoh session: {e}"))
+}
+
+/// The endpoints `session` listens on (what workers `--connect` to).
+pub fn locators(session: &Session) -> Vec<String> {
+    session.info().locators().wait().into_iter().map(|l| l.to_string()).collect()
+}
