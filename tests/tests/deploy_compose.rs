@@ -31,16 +31,12 @@ fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
 }
 
-/// The compose tool: `docker compose` (v2) or `docker-compose` (1.x); `None` without a daemon.
+/// The compose tool as a user runs it: `deploy/compose.sh`, which picks `docker compose` (v2) or
+/// `docker-compose` (1.x); `None` without a daemon or either tool.
 fn compose_tool() -> Option<Vec<String>> {
     let ok = |cmd: &[&str]| Command::new(cmd[0]).args(&cmd[1..]).output().is_ok_and(|o| o.status.success());
-    if !ok(&["docker", "info"]) {
-        return None;
-    }
-    [vec!["docker", "compose"], vec!["docker-compose"]]
-        .into_iter()
-        .find(|c| ok(&[c.as_slice(), &["version"]].concat()))
-        .map(|c| c.into_iter().map(String::from).collect())
+    let script = repo().join("deploy/compose.sh").to_str().unwrap().to_string();
+    (ok(&["docker", "info"]) && ok(&[&script, "version"])).then(|| vec![script])
 }
 
 /// Builds the images once per test binary; panics, saying why, where there is no Docker daemon
