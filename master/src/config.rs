@@ -136,6 +136,9 @@ pub struct Config {
     /// Generations between evaluation episodes of the unmutated ES mean (presets with a
     /// population; 0 = none). Kept out of the replay and the ranking, counted in `eval_steps`.
     pub mean_eval_every: u64,
+    /// Generations between deterministic evaluation episodes of the SAC actor (presets with a
+    /// population and SAC; 0 = none). Kept out of the replay and the ranking, in `eval_steps`.
+    pub actor_eval_every: u64,
     /// Generations between checkpoints (0 = only at the end and on SIGINT/SIGTERM).
     pub checkpoint_every: u64,
     /// Generations between parameter-diversity snapshots (first layers of the population; 0 = none).
@@ -188,6 +191,7 @@ impl Config {
             sac_catch_up: true,
             eval_episodes: 0,
             mean_eval_every: 5,
+            actor_eval_every: 5,
             checkpoint_every: 10,
             task_timeout_s: 300.0,
             diversity_every: 50,
@@ -217,12 +221,14 @@ impl Config {
                 direction: Direction::None,
                 eval_episodes: 1,
                 mean_eval_every: 0,
+                actor_eval_every: 0,
                 sac_updates_per_phase: 0,
                 sac_catch_up: false,
                 ..with(&aesac, name)
             },
             "es" => Config {
                 n_rl: 0,
+                actor_eval_every: 0,
                 crossover_fraction: 0.0,
                 adaptive: false,
                 direction: Direction::None,
@@ -388,6 +394,18 @@ impl Config {
             bail!("sac_explore_episodes must be at least 1 for preset sac");
         } else if self.mean_eval_every > 0 {
             bail!("mean_eval_every = {} but preset sac has no ES mean to evaluate; set it to 0", self.mean_eval_every);
+        } else if self.actor_eval_every > 0 {
+            bail!(
+                "actor_eval_every = {} but preset sac evaluates its actor every generation (eval_episodes); set it to 0",
+                self.actor_eval_every
+            );
+        }
+        if !self.uses_sac() && self.actor_eval_every > 0 {
+            bail!(
+                "actor_eval_every = {} but preset {} has no SAC actor; set it to 0",
+                self.actor_eval_every,
+                self.preset
+            );
         }
         Ok(())
     }

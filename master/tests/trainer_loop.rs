@@ -65,6 +65,7 @@ fn rows_account_for_every_step_update_and_individual() {
         assert!((shares.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{shares:?}");
         assert!(shares.iter().skip(1).all(|&s| s > 0.0), "{shares:?}");
         assert_eq!(row.mean_return.is_some(), g % 5 == 0, "the ES mean runs every mean_eval_every = 5 generations");
+        assert_eq!(row.actor_return.is_some(), g % 5 == 0, "the actor runs every actor_eval_every = 5 generations");
     }
     // Updates only once the replay holds start_steps, then sac_updates_per_phase for each
     // generation the phase owes (a phase after skipped ones catches up; tests/fidelity.rs checks
@@ -109,13 +110,15 @@ fn same_seed_same_fitness_other_seed_other_fitness() {
     assert_ne!(rows(other)[0].fitness, fa[0]);
 }
 
-/// The ES mean's evaluation episodes and the rows' labels draw nothing from the run's streams:
-/// with and without them, a run's fitness, ranks, decisions, updates and losses are the same bits.
+/// The evaluation episodes of the ES mean and of the SAC actor, and the rows' labels, draw nothing
+/// from the run's streams: with and without them, a run's fitness, ranks, decisions, updates and
+/// losses are the same bits.
 #[test]
-fn evaluating_the_es_mean_changes_nothing_else() {
+fn evaluating_the_es_mean_and_the_actor_changes_nothing_else() {
     let run = |every: u64, source: &str| {
         let mut c = small("aesac");
         c.mean_eval_every = every;
+        c.actor_eval_every = if every == 0 { 0 } else { every + 1 };
         c.set(&format!("replay_source={source}")).unwrap();
         rows(c)
     };
@@ -142,11 +145,16 @@ fn evaluating_the_es_mean_changes_nothing_else() {
         );
         assert_eq!(a.env_steps - a.eval_steps, b.env_steps - b.eval_steps, "generation {g}: steps besides evaluation");
         assert_eq!(a.mean_return.is_some(), g % 2 == 0);
-        assert!(b.mean_return.is_none() && b.eval_steps == 0);
+        assert_eq!(a.actor_return.is_some(), g % 3 == 0);
+        assert!(b.mean_return.is_none() && b.actor_return.is_none() && b.eval_steps == 0);
     }
     assert!(with.last().unwrap().eval_steps > 0);
-    // The first generation's ES mean is the SAC actor's individual, untrained: a return, not NaN.
-    assert!(with[0].mean_return.unwrap().is_finite());
+    // The first generation's ES mean is the untrained actor's individual: both returns are real.
+    assert!(with[0].mean_return.unwrap().is_finite() && with[0].actor_return.unwrap().is_finite());
+    // The actor's evaluation follows its training: the actor of the last generation evaluated
+    // differs from the first's.
+    let evaluated: Vec<f64> = with.iter().filter_map(|r| r.actor_return).collect();
+    assert!(evaluated.len() >= 3 && evaluated.iter().any(|&r| r != evaluated[0]), "{evaluated:?}");
     // Without the population's data, the replay holds exploration episodes alone.
     for r in run(0, "exploration") {
         assert_eq!([r.replay_exploration, r.replay_rl, r.replay_es, r.replay_cx], [1.0, 0.0, 0.0, 0.0]);

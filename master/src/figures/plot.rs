@@ -6,7 +6,8 @@
 //! - `population`: the population's best, mean and worst fitness per generation (Fig. 6), for
 //!   presets with a population;
 //! - `kinds`: each kind's (RL, crossover, ES) best and median fitness per generation, and the
-//!   unmutated ES mean's evaluation return, for runs whose rows label their individuals;
+//!   evaluation returns of the unmutated ES mean and of the SAC actor, for runs whose rows label
+//!   their individuals;
 //! - `adaptive`: `N_RL`, `RL_Flag`, lambda and alpha per generation, each only where it moved.
 //!
 //! Ticks are integers or SI counts (`200k`, `1.2M`), with as many decimals as the axis needs.
@@ -240,9 +241,10 @@ impl RunCurves {
         out
     }
 
-    /// `(generation, return)` of the generations whose ES mean was evaluated.
-    fn mean_returns(&self) -> (Vec<f64>, Vec<f64>) {
-        self.rows.iter().filter_map(|r| Some((field(r, "generation").ok()?, r.get("mean_return")?.as_f64()?))).unzip()
+    /// `(generation, return)` of the generations that hold the evaluation `key` (`mean_return`,
+    /// `actor_return`).
+    fn evaluations(&self, key: &str) -> (Vec<f64>, Vec<f64>) {
+        self.rows.iter().filter_map(|r| Some((field(r, "generation").ok()?, r.get(key)?.as_f64()?))).unzip()
     }
 }
 
@@ -273,7 +275,8 @@ fn kinds_panel(title: &str, rs: &[RunCurves]) -> Option<Panel> {
         add(format!("{name} best"), labelled.iter().map(|r| r.kind_curve(kind, best)).collect());
         add(format!("{name} median"), labelled.iter().map(|r| r.kind_curve(kind, median)).collect());
     }
-    add("ES mean (unmutated)".into(), labelled.iter().map(|r| r.mean_returns()).collect());
+    add("ES mean (unmutated)".into(), labelled.iter().map(|r| r.evaluations("mean_return")).collect());
+    add("SAC actor (deterministic)".into(), labelled.iter().map(|r| r.evaluations("actor_return")).collect());
     (!series.is_empty()).then(|| Panel {
         title: format!("{title}: fitness by kind"),
         x_label: "generation".into(),
@@ -498,7 +501,8 @@ mod tests {
         assert_eq!(run.kind_curve("rl", median), (vec![0.0, 1.0], vec![3.0, 7.0]));
         assert_eq!(run.kind_curve("es", median), (vec![0.0], vec![3.5]));
         assert_eq!(run.kind_curve("cx", best), (vec![], vec![]));
-        assert_eq!(run.mean_returns(), (vec![0.0], vec![2.5]));
+        assert_eq!(run.evaluations("mean_return"), (vec![0.0], vec![2.5]));
+        assert_eq!(run.evaluations("actor_return"), (vec![], vec![]), "rows without the field");
         let old = RunCurves {
             cfg: Config::preset("aesac").unwrap(),
             rows: vec![serde_json::from_str(r#"{"generation": 0, "fitness": [1]}"#).unwrap()],

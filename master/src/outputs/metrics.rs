@@ -41,7 +41,7 @@ pub struct Row {
     /// Environment steps simulated so far, all rollouts (population, exploration, evaluation).
     pub env_steps: u64,
     /// Of which evaluation episodes, kept out of the replay and the ranking: the SAC actor's
-    /// (`sac` preset) and the ES mean's (`mean_eval_every`).
+    /// (`sac` preset, `actor_eval_every`) and the ES mean's (`mean_eval_every`).
     pub eval_steps: u64,
     pub sac_updates: u64,
     pub best_fitness: f64,
@@ -63,6 +63,9 @@ pub struct Row {
     /// Return of one deterministic episode of the unmutated ES mean this generation was mutated
     /// from (every `mean_eval_every` generations, else null; its steps are in `eval_steps`).
     pub mean_return: Option<f64>,
+    /// Return of one deterministic episode of the SAC actor this generation's RL individuals were
+    /// mutated from (every `actor_eval_every` generations, else null; steps in `eval_steps`).
+    pub actor_return: Option<f64>,
     /// Shares of the replay's transitions, after this generation, by the rollouts they came
     /// from: SAC exploration episodes, RL, ES and crossover individuals (0 without a replay).
     pub replay_exploration: f64,
@@ -102,7 +105,7 @@ pub struct Row {
 }
 
 /// Scalars written to TensorBoard: `(tag, row field)`.
-pub const TENSORBOARD_TAGS: [(&str, &str); 23] = [
+pub const TENSORBOARD_TAGS: [(&str, &str); 24] = [
     ("fitness/best", "best_fitness"),
     ("fitness/mean", "mean_fitness"),
     ("fitness/worst", "worst_fitness"),
@@ -111,6 +114,7 @@ pub const TENSORBOARD_TAGS: [(&str, &str); 23] = [
     ("adaptive/sac_phase", "sac_phase"),
     ("es/lambda", "lambda"),
     ("es/mean_return", "mean_return"),
+    ("sac/actor_return", "actor_return"),
     ("replay/exploration", "replay_exploration"),
     ("replay/rl", "replay_rl"),
     ("replay/es", "replay_es"),

@@ -56,6 +56,8 @@ mod stream {
     /// Episode seeds of the ES mean's evaluations, one per generation (`derive_seed(stream, g)`),
     /// so that evaluating it or not draws nothing from any other stream.
     pub const MEAN_EVAL: u64 = 8;
+    /// Likewise for the SAC actor's evaluations.
+    pub const ACTOR_EVAL: u64 = 9;
 }
 
 /// The learner's whole state and the loop.
@@ -243,16 +245,24 @@ impl<E: Evaluator> Trainer<E> {
         Ok(out)
     }
 
-    /// Submits, every `mean_eval_every` generations, one deterministic episode of the unmutated
-    /// ES mean, on its own episode seed; nothing it returns reaches the replay or the ranking.
-    fn submit_mean_eval(&mut self) -> anyhow::Result<Option<Batch>> {
-        let every = self.cfg.mean_eval_every;
+    /// Submits, every `every` generations, one deterministic episode of `policy` (unmutated) on
+    /// an episode seed of `stream` for this generation; nothing it returns reaches the replay or
+    /// the ranking.
+    fn submit_eval(&mut self, every: u64, stream: u64, policy: Base) -> anyhow::Result<Option<Batch>> {
         if every == 0 || !self.generation.is_multiple_of(every) {
             return Ok(None);
         }
-        let env_seed = derive_seed(derive_seed(self.cfg.seed, stream::MEAN_EVAL), self.generation);
-        let task = EvalTask::unmutated(Base::from(self.mean.as_slice()), Mode::Deterministic, env_seed, false);
+        let env_seed = derive_seed(derive_seed(self.cfg.seed, stream), self.generation);
+        let task = EvalTask::unmutated(policy, Mode::Deterministic, env_seed, false);
         Ok(Some(self.evaluator.submit(vec![task])?))
+    }
+
+    /// The return of an evaluation batch of [`Trainer::submit_eval`], if one was submitted.
+    fn eval_return(&mut self, batch: Option<Batch>) -> anyhow::Result<Option<f64>> {
+        Ok(match batch {
+            Some(b) => self.collect_eval(b)?.first().map(|r| r.fitness),
+            None => None,
+        })
     }
 
     /// Collects an evaluation batch, counting its steps as evaluation steps.
@@ -274,22 +284,26 @@ impl<E: Evaluator> Trainer<E> {
         // The RL individuals: the SAC actor as the previous phase left it. The whole actor blob
         // (its log-std head too, which a deterministic rollout ignores) is the blob this phase's
         // exploration episodes run, so workers fetch it once per generation, not twice.
-        if let Some(sac) = &self.sac {
-            let actor = Base::from(sac.actor_blob());
+        let actor = self.sac.as_ref().map(|sac| Base::from(sac.actor_blob()));
+        if let Some(actor) = &actor {
             tasks[..comp.rl].iter_mut().for_each(|t| t.blob = actor.clone());
         }
         let rl = self.evaluator.submit(tasks[..comp.rl].to_vec())?;
-        // The mean these ES individuals were mutated from, before this generation's ES update.
-        let mean_eval = self.submit_mean_eval()?;
+        // The mean these ES individuals were mutated from, before this generation's ES update,
+        // and the actor the RL individuals were (its log-std head unused: deterministic).
+        let mean_eval =
+            self.submit_eval(self.cfg.mean_eval_every, stream::MEAN_EVAL, Base::from(self.mean.as_slice()))?;
+        let actor_eval = match actor {
+            Some(actor) => self.submit_eval(self.cfg.actor_eval_every, stream::ACTOR_EVAL, actor)?,
+            None => None,
+        };
         // eps of every individual, made while the workers run them: the ES gradient and the
         // elites need them once the results are in.
         let noise = NoiseTable::new(tasks.iter().map(|t| t.noise_seed), n);
         let mut rollouts = self.collect(rl, |_| Source::Rl)?;
         rollouts.extend(self.collect(rest, |i| slots[comp.rl + i].kind.into())?);
-        let mean_return = match mean_eval {
-            Some(b) => self.collect_eval(b)?.first().map(|r| r.fitness),
-            None => None,
-        };
+        let mean_return = self.eval_return(mean_eval)?;
+        let actor_return = self.eval_return(actor_eval)?;
         let results_in = Instant::now();
         let fitness: Vec<f64> = rollouts.iter().map(|r| r.fitness).collect();
         let rank = ranks(&fitness);
@@ -389,6 +403,7 @@ impl<E: Evaluator> Trainer<E> {
             best_kind: label(best_i),
             elite_kinds: order.iter().take(comp.groups(Kind::Crossover)).map(|&i| label(i)).collect(),
             mean_return,
+            actor_return,
             ..self.row(fitness, rank, row_n_rl, sac_phase, stats)
         })
     }
@@ -464,6 +479,7 @@ impl<E: Evaluator> Trainer<E> {
             best_kind: "",
             elite_kinds: Vec::new(),
             mean_return: None,
+            actor_return: None,
             replay_exploration,
             replay_rl,
             replay_es,
