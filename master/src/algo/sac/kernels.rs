@@ -21,6 +21,8 @@
 //! 3. **New outputs** are [`Fresh`]: the only handle on their storage, so that writing them needs
 //!    no promise; outputs that both threads fill are split by a [`RowPartition`], whose sides
 //!    are disjoint by construction, into two [`SideRows`] that each write only their own rows.
+//!    Their values are uninitialised until written, and the kernels only write them (assigning
+//!    an `f32` reads nothing): no value is read before it is written.
 //!
 //! Miri runs the slice kernels and the row split (`cargo +nightly miri test -p aerl-master --lib
 //! sac::tests::miri`, through `scripts/miri.sh`), on buffers of its own. It cannot run the
