@@ -3,7 +3,7 @@
 //!
 //! Uniforms come from xoshiro256++ seeded through SplitMix64; normals from the ziggurat method
 //! (Marsaglia & Tsang 2000, in Doornik's 2005 form: 128 layers, one 64-bit draw per try), whose
-//! tables and rare slow paths use [`detmath`](crate::detmath), so no platform libm enters.
+//! tables and rare slow paths use [`crate::detmath`], so no platform libm enters.
 //! Golden-value tests pin the streams: changing them changes every run ever recorded, so it
 //! needs a new [`PROTOCOL_VERSION`](crate::PROTOCOL_VERSION).
 

@@ -1,6 +1,6 @@
 //! Adam (Kingma & Ba), as PyTorch's `torch.optim.Adam` computes it (betas 0.9 and 0.999, eps
 //! 1e-8, no weight decay): one step's constants ([`AdamStep`]), its elementwise arithmetic
-//! ([`adam_values`], for the baseline vector unit and AVX2, the same bits), and [`Adam`], the
+//! (`adam_values`, for the baseline vector unit and AVX2, the same bits), and [`Adam`], the
 //! optimizer of a vector on the host: the ES mean's (ascent) and SAC's temperature. SAC's
 //! networks step their flat tensors with the same arithmetic (`sac::networks::FlatAdam`).
 
@@ -27,7 +27,7 @@ impl AdamStep {
         AdamStep { step: lr / bc1, sqrt_bc2: bc2.sqrt() }
     }
 
-    /// The constants of [`adam_values`] for this step, in f32: `[1 - b1, 1 - b2, step, 1 /
+    /// The constants of `adam_values` for this step, in f32: `[1 - b1, 1 - b2, step, 1 /
     /// sqrt_bc2, eps]`.
     pub fn values(self) -> [f32; 5] {
         let (b1, b2) = ((1.0 - BETA1) as f32, (1.0 - BETA2) as f32);

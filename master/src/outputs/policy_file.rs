@@ -56,7 +56,7 @@ pub struct PolicyFile {
     pub individual: Vec<f32>,
 }
 
-/// Reads a policy written by [`write`], checking every tensor's name, dtype and shape.
+/// Reads a policy written by [`write`](fn@write), checking every tensor's name, dtype and shape.
 pub fn read(path: &Path) -> anyhow::Result<PolicyFile> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read policy {}", path.display()))?;
     let bad = |what: String| anyhow::anyhow!("{} is not an AERL policy: {what}", path.display());

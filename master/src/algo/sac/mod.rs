@@ -6,15 +6,15 @@
 //! | step | what | where |
 //! | --- | --- | --- |
 //! | 1 | `a' ~ pi(s')`, `a ~ pi(s)`: reparameterised tanh-Gaussian samples | [`losses::Squashed`] |
-//! | 2 | soft target `y = r + gamma (1 - d) (min_j Q'_j(s', a') - alpha log pi(a'|s'))` | [`Sac::target_value`], [`losses::soft_target`] |
-//! | 3 | critics: minimise `1/2 sum_j E[(Q_j(s, a) - y)^2]`; Adam; Polyak `Q' <- (1 - tau) Q' + tau Q` | [`Sac::critic_step`] |
-//! | 4 | actor: minimise `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` (Eq. 9) | [`Sac::actor_gradient`], [`losses::ClippedQ`] |
+//! | 2 | soft target `y = r + gamma (1 - d) (min_j Q'_j(s', a') - alpha log pi(a'|s'))` | `Sac::target_value`, [`losses::soft_target`] |
+//! | 3 | critics: minimise `1/2 sum_j E[(Q_j(s, a) - y)^2]`; Adam; Polyak `Q' <- (1 - tau) Q' + tau Q` | `Sac::critic_step` |
+//! | 4 | actor: minimise `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` (Eq. 9) | `Sac::actor_gradient`, [`losses::ClippedQ`] |
 //! | 4' | `D = kappa ||phi_RL - phi_best||_1` (Eq. 7) or `_2` (Eq. 8); gradient Eq. 11 / 12 | [`losses::direction_and_gradient`] |
 //! | 5 | temperature: minimise `-log_alpha E[log pi + target entropy]` | [`Sac::update`] |
 //!
 //! The gradients are written out by hand, the chain rule layer by layer (no autograd graph):
 //! only the products the chain rule needs (the actor loss takes `dQ/da` through the critics, not
-//! their weight gradients, and each row's through its minimum critic alone). [`reference`] holds
+//! their weight gradients, and each row's through its minimum critic alone). [`reference`](mod@reference) holds
 //! the same losses for autograd, the tests' oracle. The networks are flat tensors with views
 //! ([`networks`]); on the CPU the small operations are one-pass loops ([`kernels`], where all
 //! the module's unsafe code is, with its rules) and the update's independent halves run on two

@@ -314,7 +314,7 @@ impl Evaluator for Cluster {
 
     /// Waits for the batch's results. When the learner is told to stop (SIGTERM) while no worker
     /// is connected (an orchestrator stopping the workers first), it runs the batch's episodes on
-    /// its own cores after [`STOP_GRACE`], so that the generation ends and the run checkpoints:
+    /// its own cores after `STOP_GRACE`, so that the generation ends and the run checkpoints:
     /// results depend only on their task, so the run is the same.
     fn collect(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>> {
         let (wait, tasks) =
