@@ -15,11 +15,15 @@ Runs every preset x task x seed to --updates SAC updates (seed by seed, so that 
 is there early), one cell after another, into --out (default runs/paper), then writes the
 report (report.md, table2.csv, table3.csv, evaluated.csv) and the figures (plots/) there.
 
-Budget per cell: the population presets run updates / 1000 generations (1000 updates per
-generation; aesac's phases catch up the generations the adaptive module skipped, so its total
-is at most that), and sac runs generations of one episode and one update per step after its
-10,000 random start steps until it has made --updates updates (max_sac_updates; on
-HalfCheetah-v5, whose episodes are 1000 steps, that is updates / 1000 + 9 generations).
+Budget per cell: --updates SAC updates (max_sac_updates) for every preset with SAC. The
+population presets make 1000 updates a generation once the replay holds start_steps (10,000)
+transitions (aesac's phases catch up the generations the adaptive module skipped), so they run
+updates / 1000 generations where the first generation fills the replay (HalfCheetah-v5,
+Swimmer-v5) and more where early episodes are short (Hopper-v5, Walker2d-v5) or where only the
+exploration episodes feed it (replay_source=exploration); their ceiling is twice that. sac runs
+generations of one episode and one update per step after its random start steps (on
+HalfCheetah-v5, whose episodes are 1000 steps, updates / 1000 + 9 generations). es, with no
+SAC, runs updates / 1000 generations.
 
 --set KEY=VALUE (repeatable) changes a setting in every cell: an ablation. Give it its own
 --out and --results, since its cells have the names of the presets' own.
@@ -65,11 +69,35 @@ else
     aerl=(scripts/aerl)
 fi
 
+preset_of() { sed -n 's/^preset = "\(.*\)"$/\1/p' "$1/config.toml"; }
+
+generations() { # preset -> the generation ceiling of a cell (max_sac_updates ends it before, but for es)
+    case "$1" in
+        sac) echo $(( updates + 10 )) ;;
+        es) echo $(( updates / 1000 )) ;;
+        *) echo $(( 2 * updates / 1000 )) ;;
+    esac
+}
+
+finished() { # cell-dir -> whether the cell has run its budget: --updates SAC updates or its ceiling
+    local rows last
+    [ -f "$1/metrics.jsonl" ] && [ -f "$1/config.toml" ] || return 1
+    rows=$(wc -l <"$1/metrics.jsonl")
+    [ "$rows" -ge "$(generations "$(preset_of "$1")")" ] && return 0
+    last=$(tail -n 1 "$1/metrics.jsonl" | sed -n 's/.*"sac_updates":\([0-9]*\).*/\1/p')
+    [ -n "$last" ] && [ "$last" -ge "$updates" ]
+}
+
 # Cells finished on another machine: their small outputs are enough for the grid to skip them.
+# A cell of a smaller budget (an older grid's) is left there until this grid's run replaces it.
 if [ -d "$results" ]; then
     for cell in "$results"/*/; do
         name=$(basename "$cell")
         [ -f "$cell/metrics.jsonl" ] && [ ! -e "$out/$name" ] || continue
+        if ! finished "$cell"; then
+            echo "bench-paper.sh: $name in $results ran less than $updates updates; running it again" >&2
+            continue
+        fi
         mkdir -p "$out/$name"
         cp "$cell"/config.toml "$cell"/metrics.jsonl "$out/$name/"
         [ -f "$cell/eval.json" ] && cp "$cell/eval.json" "$out/$name/"
@@ -77,28 +105,12 @@ if [ -d "$results" ]; then
     done
 fi
 
-generations() { # preset -> generations for $updates SAC updates (for sac a ceiling: max_sac_updates ends it)
-    case "$1" in
-        sac) echo $(( updates + 10 )) ;;
-        *) echo $(( updates / 1000 )) ;;
-    esac
-}
-
-finished() { # preset cell-dir -> whether the cell has run its budget
-    local rows last
-    [ -f "$2/metrics.jsonl" ] || return 1
-    rows=$(wc -l <"$2/metrics.jsonl")
-    [ "$rows" -ge "$(generations "$1")" ] && return 0
-    last=$(tail -n 1 "$2/metrics.jsonl" | sed -n 's/.*"sac_updates":\([0-9]*\).*/\1/p')
-    [ "$1" = sac ] && [ -n "$last" ] && [ "$last" -ge "$updates" ]
-}
-
 IFS=, read -r -a seed_list <<<"$seeds"
 IFS=, read -r -a preset_list <<<"$presets"
 for seed in "${seed_list[@]}"; do
     for preset in "${preset_list[@]}"; do
         budget=()
-        [ "$preset" = sac ] && budget=(--set "max_sac_updates=$updates")
+        [ "$preset" = es ] || budget=(--set "max_sac_updates=$updates")
         "${aerl[@]}" grid "$out" --presets "$preset" --envs "$envs" --seeds "$seed" \
             --generations "$(generations "$preset")" "${budget[@]}" ${sets[@]+"${sets[@]}"} ${workers[@]+"${workers[@]}"}
         # The finished cells' small outputs, for the repository.
@@ -106,8 +118,8 @@ for seed in "${seed_list[@]}"; do
         for env in "${env_list[@]}"; do
             cell="$preset-$env-s$seed"
             # Finished cells only: a cut-short one resumes from its checkpoint, which stays here.
-            finished "$preset" "$out/$cell" || continue
-            [ -f "$results/$cell/eval.json" ] && continue
+            finished "$out/$cell" || continue
+            [ -f "$results/$cell/eval.json" ] && finished "$results/$cell" && continue
             # Its policies over fresh episodes now, while they are here (the results keep no policies).
             "${aerl[@]}" eval "$out/$cell" --episodes 10 >&2
             mkdir -p "$results/$cell"

@@ -1,0 +1,79 @@
+#!/usr/bin/env python3
+"""One Markdown row per run, for comparing runs that differ in a setting (ablations, population
+sizes): what differs from the preset, the budget, each policy over the fresh episodes of
+`aerl eval` (eval.json), what the population did, and the cost.
+
+Usage: scripts/runs-table.py RUN_DIR...
+
+Columns:
+- setting: the keys of the run's config.toml that differ from the first run's with the same
+  preset among those given, or from its preset's (`aerl` writes them all), e.g. `n_all=40`;
+- SAC actor / ES mean / best individual: means over eval.json's episodes (— where absent);
+- best is RL/cx/ES: in how many generations the generation's best individual was of each kind;
+- cx best, last 10: the median over the last 10 generations of the best crossover child's fitness;
+- ES mean, last: the last `mean_return` of the rows (the unmutated ES mean's episode);
+- s / generation: the median wall seconds between rows (shared machines show in it).
+"""
+
+import json
+import os
+import statistics
+import sys
+import tomllib
+
+# What the presets set (master/src/config.rs), for naming what a run changed. Only the keys that
+# ablations touch; a key not listed here is shown when it differs from the first run's.
+ABLATION_KEYS = ["n_all", "n_rl", "replay_source", "direction", "adaptive", "mutation_schedule", "shared_episode_seed",
+                 "sac_catch_up", "es_gradient", "beta_es", "crossover_fraction"]
+
+
+def load(run):
+    with open(os.path.join(run, "config.toml"), "rb") as f:
+        config = tomllib.load(f)
+    rows = [json.loads(line) for line in open(os.path.join(run, "metrics.jsonl")) if line.strip()]
+    if not rows:
+        sys.exit(f"runs-table: {run}/metrics.jsonl holds no rows")
+    path = os.path.join(run, "eval.json")
+    evaluated = json.load(open(path))["policies"] if os.path.exists(path) else {}
+    return config, rows, evaluated
+
+
+def fmt(x, digits=1):
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def main():
+    runs = sys.argv[1:]
+    if not runs or runs[0] in ("-h", "--help"):
+        print(__doc__)
+        sys.exit(0 if runs else 2)
+    loaded = [(run, *load(run)) for run in runs]
+    reference = {}
+    for _, config, _, _ in loaded:
+        reference.setdefault(config["preset"], config)
+    print("| run | setting | SAC updates | env steps | SAC actor | ES mean | best individual "
+          "| best is RL/cx/ES | cx best, last 10 | ES mean, last | s / generation |")
+    print("|---" * 11 + "|")
+    for run, config, rows, evaluated in loaded:
+        base = reference[config["preset"]]
+        changed = [f"{k}={config[k]}" for k in ABLATION_KEYS if k in config and config[k] != base.get(k)]
+        changed += [f"{k}={v}" for k, v in config.items()
+                    if k not in ABLATION_KEYS and k not in ("seed", "env") and v != base.get(k)]
+        last = rows[-1]
+        kinds = [r.get("best_kind") for r in rows]
+        population = any(k in ("rl", "cx", "es") for k in kinds)
+        counts = "/".join(str(kinds.count(k)) for k in ("rl", "cx", "es")) if population else "—"
+        cx_best = [max(f for f, k in zip(r["fitness"], r["kinds"]) if k == "cx")
+                   for r in rows[-10:] if "cx" in r.get("kinds", [])]
+        means = [r["mean_return"] for r in rows if r.get("mean_return") is not None]
+        walls = [b["wall_time_s"] - a["wall_time_s"] for a, b in zip(rows, rows[1:])]
+        policy = lambda name: evaluated.get(name, {}).get("mean")
+        label = os.path.join(os.path.basename(os.path.dirname(os.path.abspath(run))), os.path.basename(os.path.abspath(run)))
+        print(f"| {label} | {', '.join(changed) or config['preset']} | {last['sac_updates'] / 1000:.0f}k "
+              f"| {last['env_steps'] / 1e6:.2f}M | {fmt(policy('actor'))} | {fmt(policy('mean'))} | {fmt(policy('best'))} "
+              f"| {counts} | {fmt(statistics.median(cx_best) if cx_best else None)} "
+              f"| {fmt(means[-1] if means else None)} | {fmt(statistics.median(walls) if walls else None, 2)} |")
+
+
+if __name__ == "__main__":
+    main()
