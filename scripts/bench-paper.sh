@@ -20,7 +20,8 @@ population presets make 1000 updates a generation once the replay holds start_st
 transitions (aesac's phases catch up the generations the adaptive module skipped), so they run
 updates / 1000 generations where the first generation fills the replay (HalfCheetah-v5,
 Swimmer-v5) and more where early episodes are short (Hopper-v5, Walker2d-v5) or where only the
-exploration episodes feed it (replay_source=exploration); their ceiling is twice that. sac runs
+exploration episodes feed it (replay_source=exploration); their ceiling is twice that, and
+Eq. 13's lambda decays over updates / 1000 generations (n_decay) whatever they run. sac runs
 generations of one episode and one update per step after its random start steps (on
 HalfCheetah-v5, whose episodes are 1000 steps, updates / 1000 + 9 generations). es, with no
 SAC, runs updates / 1000 generations.
@@ -111,6 +112,8 @@ for seed in "${seed_list[@]}"; do
     for preset in "${preset_list[@]}"; do
         budget=()
         [ "$preset" = es ] || budget=(--set "max_sac_updates=$updates")
+        # Eq. 13's decay keeps the length of the updates' generations, not of the ceiling.
+        case "$preset" in sac|es) ;; *) budget+=(--set "n_decay=$(( updates / 1000 ))") ;; esac
         "${aerl[@]}" grid "$out" --presets "$preset" --envs "$envs" --seeds "$seed" \
             --generations "$(generations "$preset")" "${budget[@]}" ${sets[@]+"${sets[@]}"} ${workers[@]+"${workers[@]}"}
         # The finished cells' small outputs, for the repository.

@@ -42,6 +42,18 @@ pub enum EsGradientOver {
     Es,
 }
 
+/// Whom an elite is crossed with to make a crossover child.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CrossoverPartner {
+    /// The ES mean (paper section 3.2): child `j` is `crossover(elite_j, ES mean)`.
+    Mean,
+    /// The next elite: child `j` is `crossover(elite_j, elite_(j+1 mod n))`, the mean only while
+    /// there are fewer than two elites. Not the paper's; an experiment on crossover children
+    /// that the near-random ES mean wrecks.
+    Elite,
+}
+
 /// The presets: the paper's algorithm, its comparisons and ablations.
 pub const PRESETS: [&str; 8] = ["aesac", "aesac-l1", "esac", "esac-adaptive", "esac-l1", "esac-l2", "sac", "es"];
 
@@ -55,7 +67,7 @@ pub struct Config {
     pub env: String,
     /// Seed of everything random in the run.
     pub seed: u64,
-    /// Generations to run; also `n_decay` of Eq. 13.
+    /// Generations to run; also `n_decay` of Eq. 13 unless `n_decay` is set.
     pub generations: u64,
     /// A budget of SAC updates: the run also ends after the generation in which `sac_updates`
     /// reaches it (0 = none). For `sac` on tasks whose episodes end early, where a generation's
@@ -70,6 +82,8 @@ pub struct Config {
     pub n_rl: usize,
     /// Fraction of crossover individuals, `N_CX = round(crossover_fraction * N_ALL)`.
     pub crossover_fraction: f64,
+    /// Whom each elite is crossed with: the ES mean (the paper) or the next elite.
+    pub crossover_partner: CrossoverPartner,
     /// `beta_ES`, the ES learning rate (Adam).
     pub beta_es: f64,
     /// Which individuals the ES gradient uses (complete mirrored pairs of them only).
@@ -83,6 +97,9 @@ pub struct Config {
     pub lambda_final: f64,
     /// How `lambda` moves.
     pub mutation_schedule: MutationSchedule,
+    /// `n_decay` of Eq. 13 in generations (0 = `generations`): set it where `generations` is
+    /// only a ceiling and `max_sac_updates` ends the run, so that the decay keeps its length.
+    pub n_decay: u64,
     /// ESAC's AMT: generations between updates, and the clip of one update.
     pub amt_every: u64,
     pub amt_clip: f64,
@@ -162,12 +179,14 @@ impl Config {
             n_all: 10,
             n_rl: 4,
             crossover_fraction: 0.4,
+            crossover_partner: CrossoverPartner::Mean,
             beta_es: 0.005,
             es_gradient: EsGradientOver::All,
             shared_episode_seed: true,
             lambda_start: 0.06,
             lambda_final: 0.01,
             mutation_schedule: MutationSchedule::Decay,
+            n_decay: 0,
             amt_every: 20,
             amt_clip: 1e-4,
             adaptive: true,

@@ -17,8 +17,9 @@ use std::rc::Rc;
 
 use aerl_master::algo::adam::Adam;
 use aerl_master::algo::es::{Member, NoiseTable, centered_ranks, gradient};
+use aerl_master::algo::schedule::mutation_rate;
 use aerl_master::algo::trainer::Trainer;
-use aerl_master::config::{Config, EsGradientOver};
+use aerl_master::config::{Config, CrossoverPartner, EsGradientOver};
 use aerl_master::outputs::metrics::Row;
 use aerl_master::runtime::evaluator::{Batch, EvalTask, Evaluator, InProcess};
 use aerl_worker::{EnvId, Mode, Rollout};
@@ -141,8 +142,15 @@ fn mirrored_pairs_share_their_base_and_their_episode_seed() {
 /// the recipe alone, each is the learner's base bit for bit, and so is every individual.
 #[test]
 fn seed_described_bases_rebuild_the_learners_exact_parameters() {
+    for partner in [CrossoverPartner::Mean, CrossoverPartner::Elite] {
+        rebuild_every_base(partner);
+    }
+}
+
+fn rebuild_every_base(partner: CrossoverPartner) {
     let mut cfg = small("aesac");
     cfg.generations = 10;
+    cfg.crossover_partner = partner;
     let layout = cfg.layout().unwrap();
     let n = layout.individual_len();
     let (mut t, log) = trainer(&cfg);
@@ -202,6 +210,71 @@ fn seed_described_bases_rebuild_the_learners_exact_parameters() {
     }
     // Four crossover individuals per generation from generation 1 on.
     assert_eq!(crossover_recipes, 4 * (cfg.generations as usize - 1));
+}
+
+/// Eq. 13 decays over `n_decay` generations where it is set, over `generations` where it is 0.
+#[test]
+fn the_mutation_rate_decays_over_n_decay() {
+    for n_decay in [0, 3, 40] {
+        let mut cfg = small("aesac");
+        cfg.n_decay = n_decay;
+        let horizon = if n_decay > 0 { n_decay } else { cfg.generations };
+        let (mut t, _log) = trainer(&cfg);
+        for g in 0..2 {
+            t.step().unwrap();
+            let want = mutation_rate(g + 1, horizon, cfg.lambda_start, cfg.lambda_final);
+            assert_eq!(t.state().lambda, want, "n_decay = {n_decay}, after generation {g}");
+        }
+    }
+}
+
+/// A crossover child takes each output unit (weight row and bias) from one of its two parents,
+/// and from both: elite `j` and the ES mean (the paper), or elite `j` and elite `j + 1` with
+/// `crossover_partner = "elite"`.
+#[test]
+fn crossover_children_take_each_unit_from_elite_and_partner() {
+    for partner in [CrossoverPartner::Mean, CrossoverPartner::Elite] {
+        let mut cfg = small("aesac");
+        cfg.crossover_partner = partner;
+        cfg.generations = 3;
+        let layout = cfg.layout().unwrap();
+        let (mut t, log) = trainer(&cfg);
+        t.step().unwrap();
+        population(&log);
+        // What generation 1 is composed from: the elites and ES mean after generation 0.
+        let before = t.state();
+        assert_eq!(before.elites.len(), 2);
+        t.step().unwrap();
+        let (tasks, _) = population(&log);
+        for j in 0..2 {
+            let child = &tasks[before.n_rl + 2 * j].blob;
+            let elite = &before.elites[j];
+            let other = match partner {
+                CrossoverPartner::Mean => &before.mean,
+                CrossoverPartner::Elite => &before.elites[(j + 1) % 2],
+            };
+            let (mut from_elite, mut from_other) = (0, 0);
+            for layer in layout.individual_layers() {
+                for o in 0..layer.outputs {
+                    let (row, b) = (layer.offset + o * layer.inputs, layer.bias_offset() + o);
+                    let unit = |v: &[f32]| {
+                        let mut u = v[row..row + layer.inputs].to_vec();
+                        u.push(v[b]);
+                        u
+                    };
+                    let got = unit(child);
+                    if got == unit(elite) {
+                        from_elite += 1;
+                    } else if got == unit(other) {
+                        from_other += 1;
+                    } else {
+                        panic!("{partner:?}: child {j}'s unit {o} at {row} is from neither of its parents");
+                    }
+                }
+            }
+            assert!(from_elite > 0 && from_other > 0, "{partner:?}: child {j} has {from_elite} / {from_other} units");
+        }
+    }
 }
 
 /// For every `N_RL` in `[l_min N_ALL, l_max N_ALL]` and both gradient options: the ES mean moves

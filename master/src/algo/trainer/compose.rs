@@ -7,7 +7,7 @@ use aerl_worker::Mode;
 
 use super::Trainer;
 use crate::algo::population::{Composition, Kind, Slot};
-use crate::config::ReplaySource;
+use crate::config::{CrossoverPartner, ReplaySource};
 use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
 
 impl<E: Evaluator> Trainer<E> {
@@ -18,7 +18,8 @@ impl<E: Evaluator> Trainer<E> {
     /// Each mirrored group (see [`Composition::slots`]) has one base vector, one noise seed and
     /// (with `shared_episode_seed`) one episode seed, so that a pair's `(u+ - u-) eps` is a
     /// finite difference around its base. Crossover group `j` is `crossover(elite_j, ES mean)`
-    /// with the mask of one seed from the crossover stream; its task names it by that recipe.
+    /// (or the next elite, with `crossover_partner = "elite"`) with the mask of one seed from the
+    /// crossover stream; its task names it by that recipe.
     pub(super) fn compose(&mut self) -> anyhow::Result<Composed> {
         let streams_before = [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()];
         let cfg = &self.cfg;
@@ -27,13 +28,18 @@ impl<E: Evaluator> Trainer<E> {
         let record = self.sac.is_some() && cfg.replay_source == ReplaySource::All;
         // The groups of each kind: base (the RL ones are filled in later), noise seed, episode seed.
         let mean = Base::from(self.mean.as_slice());
+        let n_elites = self.elites.len();
+        let partner = |j: usize| match cfg.crossover_partner {
+            CrossoverPartner::Elite if n_elites >= 2 => &self.elites[(j + 1) % n_elites],
+            _ => &mean,
+        };
         let mut groups: Vec<Vec<(Base, u64, u64)>> = Vec::with_capacity(3);
         for kind in Kind::ALL {
             let mut of_kind = Vec::with_capacity(comp.groups(kind));
             for j in 0..comp.groups(kind) {
                 let base = match (kind, self.elites.get(j)) {
                     (Kind::Crossover, Some(elite)) => {
-                        Base::crossover(elite, &mean, self.cx_rng.next_u64(), &self.layout)
+                        Base::crossover(elite, partner(j), self.cx_rng.next_u64(), &self.layout)
                     }
                     // Generation 0 has no elites yet: its crossover individuals start from the mean.
                     _ => mean.clone(),

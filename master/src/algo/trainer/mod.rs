@@ -30,7 +30,7 @@ use crate::algo::replay::{Replay, Source};
 use crate::algo::sac::networks::uniform_init;
 use crate::algo::sac::{Sac, SacParams};
 use crate::algo::schedule::mutation_rate;
-use crate::config::{Config, EsGradientOver, MutationSchedule, ReplaySource};
+use crate::config::{Config, CrossoverPartner, EsGradientOver, MutationSchedule, ReplaySource};
 use crate::learner::LearnerDevice;
 use crate::outputs::metrics::{Metrics, Row};
 use crate::runtime::evaluator::{Base, Batch, EvalTask, Evaluator};
@@ -367,17 +367,17 @@ impl<E: Evaluator> Trainer<E> {
             self.es_adam.ascend(&mut self.mean, &g);
         }
         // The elites: the top individuals, one per crossover child of the next generation, each
-        // described as its base mutated, unless its child's recipe would grow too long.
+        // described as its base mutated, unless its child's recipe would grow too long (a child
+        // holds its elite, its partner and one step: the mean is one step, an elite up to this).
+        let elite_steps = match self.cfg.crossover_partner {
+            CrossoverPartner::Mean => MAX_RECIPE_STEPS - 2,
+            CrossoverPartner::Elite => (MAX_RECIPE_STEPS - 1) / 2,
+        };
         self.elites = order
             .iter()
             .take(comp.groups(Kind::Crossover))
             .map(|&i| {
-                tasks[i].blob.mutated(
-                    tasks[i].noise_seed,
-                    tasks[i].sign * tasks[i].lambda,
-                    exact(i),
-                    MAX_RECIPE_STEPS - 2,
-                )
+                tasks[i].blob.mutated(tasks[i].noise_seed, tasks[i].sign * tasks[i].lambda, exact(i), elite_steps)
             })
             .collect();
         self.update_lambda(&u);
@@ -441,7 +441,8 @@ impl<E: Evaluator> Trainer<E> {
         let cfg = &self.cfg;
         match cfg.mutation_schedule {
             MutationSchedule::Decay => {
-                self.lambda = mutation_rate(self.generation + 1, cfg.generations, cfg.lambda_start, cfg.lambda_final)
+                let n_decay = if cfg.n_decay > 0 { cfg.n_decay } else { cfg.generations };
+                self.lambda = mutation_rate(self.generation + 1, n_decay, cfg.lambda_start, cfg.lambda_final)
             }
             MutationSchedule::Amt => {
                 if (self.generation + 1).is_multiple_of(cfg.amt_every) && !u.is_empty() {
