@@ -70,7 +70,7 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
         let last = text.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok());
         let updates = last.and_then(|r| r.get("sac_updates")?.as_u64()).unwrap_or(0);
         let label = format!("[{}/{total}] {} {} seed {}", k + 1, cfg.preset, cfg.env, cfg.seed);
-        let generations = cfg.generations;
+        let (generations, max_updates) = (cfg.generations, cfg.max_sac_updates);
         let mut trainer = if cfg.finished(rows, updates) {
             eprintln!("aerl grid: {label}: done already");
             continue;
@@ -90,7 +90,7 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
             Trainer::new(cfg, device, ev, Some(&dir))?
         };
         let from = trainer.generation();
-        if !trainer.run(progress(generations, from)).context(Failed)? {
+        if !trainer.run(progress(generations, max_updates, from)).context(Failed)? {
             eprintln!("aerl grid: stopped by signal after a checkpoint; run the same command again to continue");
             return Ok(());
         }

@@ -83,8 +83,10 @@ pub fn assets_dir(given: &Option<PathBuf>) -> anyhow::Result<PathBuf> {
     }
 }
 
-/// Progress: a bar with rate and ETA on a terminal, a plain line per generation otherwise.
-pub fn progress(generations: u64, from: u64) -> impl FnMut(&Row) {
+/// Progress: a bar with rate and ETA on a terminal, a plain line per generation otherwise. The
+/// line's ETA is the nearer of the run's two ends: `generations`, and `max_updates` SAC updates
+/// (0 = none) at the rate updates have come since the first row.
+pub fn progress(generations: u64, max_updates: u64, from: u64) -> impl FnMut(&Row) {
     use std::io::IsTerminal;
     let bar = std::io::stderr().is_terminal().then(|| {
         let b = indicatif::ProgressBar::new(generations).with_position(from);
@@ -99,6 +101,7 @@ pub fn progress(generations: u64, from: u64) -> impl FnMut(&Row) {
         b
     });
     let started = std::time::Instant::now();
+    let mut first: Option<(std::time::Instant, u64)> = None;
     move |r: &Row| {
         if let Some(b) = &bar {
             b.set_position(r.generation + 1);
@@ -113,7 +116,12 @@ pub fn progress(generations: u64, from: u64) -> impl FnMut(&Row) {
         }
         let done = r.generation + 1 - from;
         let rate = done as f64 / started.elapsed().as_secs_f64().max(1e-9);
-        let eta = (generations - r.generation - 1) as f64 / rate.max(1e-9);
+        let mut eta = (generations - r.generation - 1) as f64 / rate.max(1e-9);
+        let (t0, u0) = *first.get_or_insert((std::time::Instant::now(), r.sac_updates));
+        let update_rate = (r.sac_updates - u0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+        if max_updates > 0 && update_rate > 0.0 {
+            eta = eta.min(max_updates.saturating_sub(r.sac_updates) as f64 / update_rate);
+        }
         eprintln!(
             "gen {:>5}/{generations}  steps {:>9}  updates {:>8}  best {:>9.1}  mean {:>9.1}  N_RL {}  RL_Flag {}  sac {}  lambda {:.4}  alpha {:.3}  {:.0}s  {rate:.3} gen/s  ETA {eta:.0}s",
             r.generation + 1,

@@ -66,7 +66,7 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
         trainer.generation(),
         cfg.generations
     );
-    let done = trainer.run(progress(cfg.generations, trainer.generation())).context(Failed)?;
+    let done = trainer.run(progress(cfg.generations, cfg.max_sac_updates, trainer.generation())).context(Failed)?;
     finish(done, &args.run_dir);
     Ok(())
 }

@@ -70,7 +70,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
     let (session, _workers) = start_session(&args.workers, &assets, &run_dir.join("workers"))?;
     let evaluator = evaluator(&session, &cfg, &assets)?;
-    let generations = cfg.generations;
+    let (generations, max_updates) = (cfg.generations, cfg.max_sac_updates);
     eprintln!(
         "aerl train: {} on {} (seed {}), {generations} generations -> {}",
         cfg.preset,
@@ -79,7 +79,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         run_dir.display()
     );
     let mut trainer = Trainer::new(cfg, device, evaluator, Some(&run_dir))?;
-    let done = trainer.run(progress(generations, 0)).context(Failed)?;
+    let done = trainer.run(progress(generations, max_updates, 0)).context(Failed)?;
     finish(done, &run_dir);
     Ok(())
 }
