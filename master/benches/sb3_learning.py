@@ -1,7 +1,11 @@
 """Peer of the learning benchmark: Stable-Baselines3 SAC (defaults, networks (256, 256)) for
 STEPS environment steps, then the mean deterministic return over 10 episodes.
 
-Usage: sb3_learning.py TASK STEPS SEED THREADS  -> prints "RETURN SECONDS".
+Usage: sb3_learning.py TASK STEPS SEED THREADS [ORDER]  -> prints "RETURN SECONDS".
+
+ORDER is when SB3 updates: `step` (its default: one update after every environment step) or
+`episode` (after each episode, as many updates as the episode had steps: the order of AERL's
+`sac` preset, whose workers run whole episodes), to tell what the order alone changes.
 
 With AERL_SB3_CURVE=FILE it also writes the learning curve there, one JSON line per 1000
 environment steps after the 10,000 random ones: the steps, the wall time so far and the return
@@ -51,10 +55,15 @@ class Curve(BaseCallback):
 
 def main():
     task, steps, seed, threads = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+    order = sys.argv[5] if len(sys.argv) > 5 else "step"
+    if order not in ("step", "episode"):
+        sys.exit(f"sb3_learning.py: ORDER must be step or episode, got {order!r}")
+    # SB3's default, or whole episodes then one update per step they took (gradient_steps=-1).
+    schedule = dict(train_freq=1, gradient_steps=1) if order == "step" else dict(train_freq=(1, "episode"), gradient_steps=-1)
     torch.set_num_threads(threads)
     t0 = time.time()
     model = SAC("MlpPolicy", gym.make(task), learning_starts=10_000, policy_kwargs=dict(net_arch=[256, 256]),
-                seed=seed, verbose=0, device="cpu")
+                seed=seed, verbose=0, device="cpu", **schedule)
     curve = os.environ.get("AERL_SB3_CURVE")
     model.learn(steps, callback=Curve(task, curve, t0) if curve else None)
     env = gym.make(task)
