@@ -6,8 +6,8 @@ sizes): what differs from the preset, the budget, each policy over the fresh epi
 Usage: scripts/runs-table.py RUN_DIR...
 
 Columns:
-- setting: the keys of the run's config.toml that differ from the first run's with the same
-  preset among those given, or from its preset's (`aerl` writes them all), e.g. `n_all=40`;
+- setting: the preset, and the algorithm's keys in the run's config.toml that differ from the
+  first run given with that preset (so give the preset's own run first), e.g. `n_all=40`;
 - SAC actor / ES mean / best individual: means over eval.json's episodes (— where absent);
 - best is RL/cx/ES: in how many generations the generation's best individual was of each kind;
 - cx best, last 10: the median over the last 10 generations of the best crossover child's fitness;
@@ -21,10 +21,9 @@ import statistics
 import sys
 import tomllib
 
-# What the presets set (master/src/config.rs), for naming what a run changed. Only the keys that
-# ablations touch; a key not listed here is shown when it differs from the first run's.
-ABLATION_KEYS = ["n_all", "n_rl", "replay_source", "direction", "adaptive", "mutation_schedule", "shared_episode_seed",
-                 "sac_catch_up", "es_gradient", "beta_es", "crossover_fraction"]
+# Keys of the budget, the logging and the machine, not of the algorithm: never shown as a change.
+NOT_SETTINGS = {"seed", "env", "generations", "max_sac_updates", "n_decay", "eval_episodes", "mean_eval_every",
+                "actor_eval_every", "checkpoint_every", "diversity_every", "task_timeout_s", "device"}
 
 
 def load(run):
@@ -56,9 +55,7 @@ def main():
     print("|---" * 11 + "|")
     for run, config, rows, evaluated in loaded:
         base = reference[config["preset"]]
-        changed = [f"{k}={config[k]}" for k in ABLATION_KEYS if k in config and config[k] != base.get(k)]
-        changed += [f"{k}={v}" for k, v in config.items()
-                    if k not in ABLATION_KEYS and k not in ("seed", "env") and v != base.get(k)]
+        changed = [f"{k}={v}" for k, v in config.items() if k not in NOT_SETTINGS and v != base.get(k, v)]
         last = rows[-1]
         kinds = [r.get("best_kind") for r in rows]
         population = any(k in ("rl", "cx", "es") for k in kinds)
@@ -69,7 +66,7 @@ def main():
         walls = [b["wall_time_s"] - a["wall_time_s"] for a, b in zip(rows, rows[1:])]
         policy = lambda name: evaluated.get(name, {}).get("mean")
         label = os.path.join(os.path.basename(os.path.dirname(os.path.abspath(run))), os.path.basename(os.path.abspath(run)))
-        print(f"| {label} | {', '.join(changed) or config['preset']} | {last['sac_updates'] / 1000:.0f}k "
+        print(f"| {label} | {' '.join([config['preset']] + changed)} | {last['sac_updates'] / 1000:.0f}k "
               f"| {last['env_steps'] / 1e6:.2f}M | {fmt(policy('actor'))} | {fmt(policy('mean'))} | {fmt(policy('best'))} "
               f"| {counts} | {fmt(statistics.median(cx_best) if cx_best else None)} "
               f"| {fmt(means[-1] if means else None)} | {fmt(statistics.median(walls) if walls else None, 2)} |")
