@@ -26,7 +26,8 @@ def curve_of(path):
     rows = [json.loads(line) for line in open(path) if line.strip()]
     if not rows:
         sys.exit(f"time-to-return: {path} holds no rows")
-    label = os.path.basename(os.path.dirname(os.path.abspath(path)))
+    run = os.path.dirname(os.path.abspath(path))
+    label = os.path.join(os.path.basename(os.path.dirname(run)), os.path.basename(run))
     if "return" in rows[0]:  # an SB3 curve
         return label, [(r["env_steps"], r["wall_time_s"], r["return"]) for r in rows]
     config = os.path.join(os.path.dirname(path), "config.toml")
