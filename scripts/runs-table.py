@@ -10,7 +10,7 @@ Columns:
   first run given with that preset (so give the preset's own run first), e.g. `n_all=40`;
 - SAC actor / ES mean / best individual: means over eval.json's episodes (— where absent);
 - best is RL/cx/ES: in how many generations the generation's best individual was of each kind;
-- cx best, last 10: the median over the last 10 generations of the best crossover child's fitness;
+- cx best, last 10: the mean over the last 10 generations of the best crossover child's fitness;
 - ES mean, last: the last `mean_return` of the rows (the unmutated ES mean's episode);
 - s / generation: the median wall seconds between rows (shared machines show in it).
 """
@@ -68,7 +68,7 @@ def main():
         label = os.path.join(os.path.basename(os.path.dirname(os.path.abspath(run))), os.path.basename(os.path.abspath(run)))
         print(f"| {label} | {' '.join([config['preset']] + changed)} | {last['sac_updates'] / 1000:.0f}k "
               f"| {last['env_steps'] / 1e6:.2f}M | {fmt(policy('actor'))} | {fmt(policy('mean'))} | {fmt(policy('best'))} "
-              f"| {counts} | {fmt(statistics.median(cx_best) if cx_best else None)} "
+              f"| {counts} | {fmt(statistics.mean(cx_best) if cx_best else None)} "
               f"| {fmt(means[-1] if means else None)} | {fmt(statistics.median(walls) if walls else None, 2)} |")
 
 
