@@ -33,7 +33,8 @@ fn main() -> anyhow::Result<()> {
     let device = learner.device();
     let hidden: usize = arg("--hidden", "256").parse()?;
     let layout = PolicyLayout { hidden: [hidden; 2], ..PolicyLayout::paper(env.obs_dim(), env.act_dim()) };
-    let params = SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction: Direction::None, kappa: 0.0 };
+    let params =
+        SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction: Direction::None, kappa: 0.0, squash_epsilon: 0.0 };
     let mut sac = Sac::new(layout, params, learner, 0)?;
     // The learner runs torch single-threaded and its own halves on up to two threads.
     sac.set_threads((threads as usize).clamp(1, 2));

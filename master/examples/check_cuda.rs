@@ -63,7 +63,8 @@ fn main() -> ExitCode {
         }
     };
     let layout = PolicyLayout::paper(17, 6);
-    let params = SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction: Direction::L2, kappa: 0.01 };
+    let params =
+        SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction: Direction::L2, kappa: 0.01, squash_epsilon: 0.0 };
     let (mut here, mut there) = match (Sac::new(layout, params, cpu, 3), Sac::new(layout, params, other, 3)) {
         (Ok(a), Ok(b)) => (a, b),
         (Err(e), _) | (_, Err(e)) => {

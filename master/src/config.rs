@@ -129,6 +129,10 @@ pub struct Config {
     pub gamma: f64,
     /// Polyak `tau`.
     pub tau: f64,
+    /// `log pi`'s tanh correction: 0 = the exact `log(1 - tanh(u)^2)`; `e > 0` = `log(1 -
+    /// tanh(u)^2 + e)`, as the original SAC code and SB3 write it (1e-6), which stops charging the
+    /// entropy term for saturated actions past `1 - a^2 ~ e`.
+    pub squash_epsilon: f64,
     /// SAC minibatch size.
     pub batch_size: usize,
     /// Replay capacity in transitions.
@@ -201,6 +205,7 @@ impl Config {
             beta_rl: 3e-4,
             gamma: 0.99,
             tau: 0.005,
+            squash_epsilon: 0.0,
             batch_size: 256,
             replay_capacity: 1_000_000,
             replay_source: ReplaySource::All,
@@ -355,6 +360,12 @@ impl Config {
         ] {
             unit(k, v)?;
         }
+        if !(0.0..0.1).contains(&self.squash_epsilon) {
+            bail!(
+                "squash_epsilon = {} must be in [0, 0.1): 0 for the exact log(1 - tanh(u)^2), 1e-6 for SB3's form",
+                self.squash_epsilon
+            );
+        }
         if self.gamma < 0.0 || self.gamma >= 1.0 {
             bail!("gamma = {} must be in [0, 1)", self.gamma);
         }
@@ -475,7 +486,13 @@ mod tests {
         assert!(bad("gamma=1.0").contains("gamma"), "{}", bad("gamma=1.0"));
         assert!(bad("n_all=-3").contains("n_all"), "{}", bad("n_all=-3"));
         assert!(bad("direction=\"l3\"").contains("direction"), "{}", bad("direction=\"l3\""));
+        assert!(
+            bad("squash_epsilon=-1e-6").contains("squash_epsilon = -0.000001 must be in [0, 0.1)"),
+            "{}",
+            bad("squash_epsilon=-1e-6")
+        );
         assert_eq!(bad("l_min=0.3"), "");
+        assert_eq!(bad("squash_epsilon=1e-6"), "");
     }
 
     #[test]

@@ -9,7 +9,7 @@ use aerl_worker::Policy;
 use tch::Tensor;
 
 fn sac(layout: PolicyLayout, direction: Direction, kappa: f64) -> Sac {
-    let params = SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction, kappa };
+    let params = SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction, kappa, squash_epsilon: 0.0 };
     Sac::new(layout, params, aerl_master::learner::prepare("cpu").unwrap(), 11).unwrap()
 }
 

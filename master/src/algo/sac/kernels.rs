@@ -193,15 +193,16 @@ impl<S> SideRows<S> {
 
 /// `a = tanh(u)`, `u = mean + std eps` with `l = clamp(log_std)`, per value: `noise = std eps`,
 /// `inside = [l == log_std]`, and per row of `dims` values `logp = sum (-eps^2 / 2 - l - log(2
-/// pi) / 2 - log(1 - tanh(u)^2))`, with `log(1 - tanh(u)^2) = 2 (log 2 - |u| - log(1 +
-/// e^{-2|u|}))` and `tanh(u) = sign(u) (1 - e^{-2|u|}) / (1 + e^{-2|u|})` from `expm1`, so that a
-/// small `|u|` keeps its precision.
+/// pi) / 2 - log_det)`. The exact `log_det = log(1 - tanh(u)^2) = 2 (log 2 - |u| - log(1 +
+/// e^{-2|u|}))`, with `tanh(u) = sign(u) (1 - e^{-2|u|}) / (1 + e^{-2|u|})` from `expm1`, so that a
+/// small `|u|` keeps its precision, and `keep = 1`; with `squash_epsilon > 0`, `log_det =
+/// log(1 - tanh(u)^2 + squash_epsilon)` and `keep = (1 - tanh(u)^2) / (1 - tanh(u)^2 +
+/// squash_epsilon)`, both from the exact `1 - tanh(u)^2 = e^{log_det}`.
 pub fn squash(
     dims: usize,
     [m, ls, e]: [&[f32]; 3],
-    a: &mut [f32],
-    noise: &mut [f32],
-    inside: &mut [f32],
+    squash_epsilon: f32,
+    [a, noise, inside, keep]: [&mut [f32]; 4],
     logp: &mut [f32],
 ) {
     let (ln_2, half_ln_2pi) = (std::f32::consts::LN_2, 0.5 * (2.0 * std::f32::consts::PI).ln());
@@ -213,7 +214,15 @@ pub fn squash(
             let u = m[k] + z;
             let em = (-2.0 * u.abs()).exp_m1();
             a[k] = (-em / (2.0 + em)).copysign(u);
-            let log_det = 2.0 * (ln_2 - u.abs() - (2.0 + em).ln());
+            let exact = 2.0 * (ln_2 - u.abs() - (2.0 + em).ln());
+            let log_det = if squash_epsilon == 0.0 {
+                keep[k] = 1.0;
+                exact
+            } else {
+                let (jacobian, padded) = (exact.exp(), exact.exp() + squash_epsilon);
+                keep[k] = jacobian / padded;
+                padded.ln()
+            };
             sum += -0.5 * e[k] * e[k] - l - half_ln_2pi - log_det;
             noise[k] = z;
             inside[k] = (l == ls[k]) as u8 as f32;
@@ -223,12 +232,12 @@ pub fn squash(
 }
 
 /// The squashed sample's backward and the heads' product for one batch row: from `dL/da` (`da`)
-/// and the row's `a`, `noise`, `inside` (each `|A|` values), `du = da (1 - a^2) + 2 c a` and
-/// `dlog_std = (du noise - c) inside` into `g = [du, dlog_std]`, then `dz2 = [h2 > 0] sum_k g_k
-/// w_k` over the heads' `2|A|` weight rows `w` ([`head_row`]).
+/// and the row's `a`, `noise`, `inside`, `keep` (each `|A|` values), `du = da (1 - a^2) + 2 c a
+/// keep` and `dlog_std = (du noise - c) inside` into `g = [du, dlog_std]`, then `dz2 = [h2 > 0]
+/// sum_k g_k w_k` over the heads' `2|A|` weight rows `w` ([`head_row`]).
 pub fn head_backward_row(
     da: &[f32],
-    [a, noise, inside]: [&[f32]; 3],
+    [a, noise, inside, keep]: [&[f32]; 4],
     c: f32,
     w: &[&[f32]],
     h2: &[f32],
@@ -237,7 +246,7 @@ pub fn head_backward_row(
 ) {
     let acts = da.len();
     for k in 0..acts {
-        let du = da[k] * (1.0 - a[k] * a[k]) + a[k] * (2.0 * c);
+        let du = da[k] * (1.0 - a[k] * a[k]) + a[k] * (2.0 * c) * keep[k];
         g[k] = du;
         g[acts + k] = (du * noise[k] - c) * inside[k];
     }

@@ -25,26 +25,31 @@ pub struct Squashed {
     pub noise: Tensor,
     /// 1 where the raw `log_std` lies inside its clamp (where the clamp passes the gradient).
     pub inside: Tensor,
+    /// `(1 - a^2) / (1 - a^2 + squash_epsilon)`: the share of `d log|det|/du = -2a` that the
+    /// epsilon form keeps (exactly 1 at `squash_epsilon = 0`).
+    pub keep: Tensor,
 }
 
 impl Squashed {
     /// `a = tanh(mean + std * eps)` with `log_std` clamped to `[LOG_STD_MIN, LOG_STD_MAX]`, and
-    /// `log pi(a|s)` by the change of variables `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`.
-    /// On the CPU outside autograd in one pass over `[B, |A|]` ([`kernels::squash`]), else in
-    /// torch operations ([`Squashed::new_torch`]).
-    pub fn new(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Self {
+    /// `log pi(a|s)` by the change of variables: with `squash_epsilon = 0` the exact
+    /// `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`, else `log(1 - tanh(u)^2 +
+    /// squash_epsilon)`, the form of the original SAC code and SB3 (1e-6), which stops charging
+    /// for saturation past `1 - a^2 ~ squash_epsilon`. On the CPU outside autograd in one pass over
+    /// `[B, |A|]` ([`kernels::squash`]), else in torch operations ([`Squashed::new_torch`]).
+    pub fn new(mean: &Tensor, log_std: &Tensor, eps: &Tensor, squash_epsilon: f32) -> Self {
         if on_cpu(&[mean, log_std, eps]) {
-            Self::new_cpu(mean, log_std, eps)
+            Self::new_cpu(mean, log_std, eps, squash_epsilon)
         } else {
-            Self::new_torch(mean, log_std, eps)
+            Self::new_torch(mean, log_std, eps, squash_epsilon)
         }
     }
 
     /// [`Squashed::new`] by [`kernels::squash`]: at `[256, 6]` its twenty torch operations cost
     /// their dispatch, not their arithmetic.
-    pub fn new_cpu(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Self {
+    pub fn new_cpu(mean: &Tensor, log_std: &Tensor, eps: &Tensor, squash_epsilon: f32) -> Self {
         let (rows, dims) = mean.size2().expect("a [B, |A|] mean");
-        let [mut a, mut noise, mut inside] = [(); 3].map(|_| Fresh::new(&[rows, dims]));
+        let [mut a, mut noise, mut inside, mut keep] = [(); 4].map(|_| Fresh::new(&[rows, dims]));
         let mut logp = Fresh::new(&[rows]);
         // SAFETY (kernels, rule 1): the actor's outputs and the noise of this update, which
         // nobody writes.
@@ -52,9 +57,8 @@ impl Squashed {
         kernels::squash(
             dims as usize,
             inputs,
-            a.values_mut(),
-            noise.values_mut(),
-            inside.values_mut(),
+            squash_epsilon,
+            [a.values_mut(), noise.values_mut(), inside.values_mut(), keep.values_mut()],
             logp.values_mut(),
         );
         Squashed {
@@ -62,11 +66,12 @@ impl Squashed {
             logp: logp.into_tensor(),
             noise: noise.into_tensor(),
             inside: inside.into_tensor(),
+            keep: keep.into_tensor(),
         }
     }
 
     /// [`Squashed::new`] in torch operations (any device, autograd too).
-    pub fn new_torch(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Self {
+    pub fn new_torch(mean: &Tensor, log_std: &Tensor, eps: &Tensor, squash_epsilon: f32) -> Self {
         let clamped = log_std.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
         let noise = clamped.exp() * eps;
         let u = mean + &noise;
@@ -75,19 +80,31 @@ impl Squashed {
             false,
             Kind::Float,
         );
-        // log|det d tanh(u)/du| = sum log(1 - tanh(u)^2).
-        let log_det =
-            ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0;
-        Squashed { a: u.tanh(), logp: gauss - log_det, noise, inside: clamped.eq_tensor(log_std).to_kind(Kind::Float) }
+        // log|det d tanh(u)/du| = sum log(1 - tanh(u)^2), per value first.
+        let exact = ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2) * -2.0;
+        let (log_det, keep) = if squash_epsilon == 0.0 {
+            (exact, u.ones_like())
+        } else {
+            let jacobian = exact.exp();
+            let padded = &jacobian + squash_epsilon as f64;
+            (padded.log(), jacobian / padded)
+        };
+        Squashed {
+            a: u.tanh(),
+            logp: gauss - log_det.sum_dim_intlist(-1, false, Kind::Float),
+            noise,
+            inside: clamped.eq_tensor(log_std).to_kind(Kind::Float),
+            keep,
+        }
     }
 
     /// The actor loss's gradient at the sample's pre-squash `u` and raw `log_std`, from `dL/da`
-    /// (through the critics): `dL/du = dL/da (1 - a^2) + c 2a` with `c = alpha / B`
-    /// (`d log pi/du = 2 tanh(u)`: the Gaussian term does not depend on `u` given `eps`), `dL/dmean
+    /// (through the critics): `dL/du = dL/da (1 - a^2) + c 2a keep` with `c = alpha / B`
+    /// (`d log pi/du = 2 tanh(u) keep`: the Gaussian term does not depend on `u` given `eps`), `dL/dmean
     /// = dL/du`, and `dL/dlog_std = (dL/du std eps - c)` where the clamp passes. In torch
     /// operations; on the CPU, [`HeadGradients`] takes it row by row on each thread.
     pub fn backward(&self, da: &Tensor, c: f64) -> (Tensor, Tensor) {
-        let du = da * (1.0 - self.a.square()) + &self.a * (2.0 * c);
+        let du = da * (1.0 - self.a.square()) + &self.a * (2.0 * c) * &self.keep;
         let dlog_std = (&du * &self.noise - c) * &self.inside;
         (du, dlog_std)
     }
@@ -99,6 +116,7 @@ impl Squashed {
             logp: self.logp.shallow_clone(),
             noise: self.noise.shallow_clone(),
             inside: self.inside.shallow_clone(),
+            keep: self.keep.shallow_clone(),
         }
     }
 }
@@ -151,13 +169,14 @@ impl HeadGradients {
         let s = &self.sample;
         // SAFETY (kernels, rule 1): the sample, the heads' weights and fc2's output of this
         // update, which both threads read and neither writes; `da` is this side's own.
-        let (da, a, noise, inside, w_mean, w_log_std, h2) = unsafe {
+        let (da, a, noise, inside, keep, w_mean, w_log_std, h2) = unsafe {
             use kernels::values;
             (
                 values(da),
                 values(&s.a),
                 values(&s.noise),
                 values(&s.inside),
+                values(&s.keep),
                 values(&self.w_mean),
                 values(&self.w_log_std),
                 values(&self.h2),
@@ -168,7 +187,7 @@ impl HeadGradients {
         for (k, da) in da.chunks_exact(acts).enumerate() {
             let b = self.du.row(k);
             let at = b * acts..(b + 1) * acts;
-            let row = [&a[at.clone()], &noise[at.clone()], &inside[at]];
+            let row = [&a[at.clone()], &noise[at.clone()], &inside[at.clone()], &keep[at]];
             kernels::head_backward_row(da, row, c, &heads, &h2[b * width..][..width], &mut g, self.dz2.row_mut(k));
             self.du.row_mut(k).copy_from_slice(&g[..acts]);
             self.dlog_std.row_mut(k).copy_from_slice(&g[acts..]);

@@ -66,6 +66,9 @@ pub struct SacParams {
     /// Policy direction norm and coefficient `kappa`.
     pub direction: Direction,
     pub kappa: f64,
+    /// `log pi`'s squash correction: 0 the exact `log(1 - tanh(u)^2)`, else `log(1 - tanh(u)^2 +
+    /// squash_epsilon)` (the original SAC code's and SB3's form, 1e-6) ([`Squashed::new`]).
+    pub squash_epsilon: f32,
 }
 
 /// One minibatch of the replay: `s, a, r, s', terminated` as `[B, ...]` f32 tensors on the
@@ -222,16 +225,17 @@ impl Sac {
         let (eps_next, eps) = (self.draw_eps(rows), self.draw_eps(rows));
         // 1. The actor on s' (for the target) and on s (for its own loss): both before this update.
         let (views, next_obs) = (handles(&self.actor.views), batch.next_obs.shallow_clone());
+        let squash_epsilon = self.params.squash_epsilon;
         let (now, next) = join(
             self.helper.as_ref(),
             || {
                 let p = actor_pass(&self.actor.views, &batch.obs);
-                let s = Squashed::new(&p.mean, &p.log_std, &eps);
+                let s = Squashed::new(&p.mean, &p.log_std, &eps, squash_epsilon);
                 (p, s)
             },
             move || {
                 let p = actor_pass(&views, &next_obs);
-                Squashed::new(&p.mean, &p.log_std, &eps_next)
+                Squashed::new(&p.mean, &p.log_std, &eps_next, squash_epsilon)
             },
         );
         // 2, 3. The critics' target, then their step.

@@ -16,9 +16,19 @@ pub fn actor(p: &[Tensor], obs: &Tensor) -> (Tensor, Tensor) {
     (linear(&h, &p[4], &p[5]), linear(&h, &p[6], &p[7]))
 }
 
+/// The actor's parameters and the form of its log-likelihood's squash correction.
+#[derive(Clone, Copy)]
+pub struct Policy<'a> {
+    /// The actor's views, proto's order.
+    pub params: &'a [Tensor],
+    /// 0: the exact `log(1 - tanh(u)^2)`; else `log(1 - tanh(u)^2 + squash_epsilon)`.
+    pub squash_epsilon: f64,
+}
+
 /// A reparameterised sample `a = tanh(mean + std eps)` with `log_std` clamped to proto's range,
-/// and `log pi(a|s) = log N(u; mean, std) - sum log(1 - tanh(u)^2)`.
-pub fn sample(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
+/// and `log pi(a|s) = log N(u; mean, std) - sum log(1 - tanh(u)^2)` (with `squash_epsilon > 0`,
+/// SB3's `- sum log(1 - a^2 + squash_epsilon)`).
+pub fn sample(mean: &Tensor, log_std: &Tensor, eps: &Tensor, squash_epsilon: f64) -> (Tensor, Tensor) {
     use aerl_proto::layout::{LOG_STD_MAX, LOG_STD_MIN};
     let log_std = log_std.clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
     let u = mean + log_std.exp() * eps;
@@ -27,9 +37,14 @@ pub fn sample(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> (Tensor, Tensor)
         false,
         Kind::Float,
     );
-    // log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), exact where tanh(u)^2 rounds to 1.
-    let log_det = ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0;
-    (u.tanh(), log_normal - log_det)
+    let a = u.tanh();
+    let log_det = if squash_epsilon == 0.0 {
+        // log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), exact where tanh(u)^2 rounds to 1.
+        ((-&u * 2.0).softplus() + &u - std::f64::consts::LN_2).sum_dim_intlist(-1, false, Kind::Float) * -2.0
+    } else {
+        (a.square().neg() + 1.0 + squash_epsilon).log().sum_dim_intlist(-1, false, Kind::Float)
+    };
+    (a, log_normal - log_det)
 }
 
 /// Both critics' `Q(s, a)` as `[2, B]`, from the twin views (critic 0's six, then critic 1's).
@@ -49,15 +64,15 @@ pub fn twin_q(p: &[Tensor], obs: &Tensor, act: &Tensor) -> Tensor {
 pub fn critic_loss(
     critic: &[Tensor],
     target: &[Tensor],
-    actor_p: &[Tensor],
+    policy: Policy<'_>,
     batch: &Minibatch,
     eps_next: &Tensor,
     alpha: f64,
     gamma: f64,
 ) -> Tensor {
     let y = tch::no_grad(|| {
-        let (mean, log_std) = actor(actor_p, &batch.next_obs);
-        let (a_next, logp_next) = sample(&mean, &log_std, eps_next);
+        let (mean, log_std) = actor(policy.params, &batch.next_obs);
+        let (a_next, logp_next) = sample(&mean, &log_std, eps_next, policy.squash_epsilon);
         let q_next = twin_q(target, &batch.next_obs, &a_next).min_dim(0, false).0;
         &batch.reward + (1.0 - &batch.terminated) * gamma * (q_next - logp_next * alpha)
     });
@@ -70,19 +85,19 @@ pub fn critic_loss(
 /// `kappa ||phi_RL - phi_best||_p` over the trunk and mean head (Eq. 7 for L1, Eq. 8 for L2),
 /// when `best` is given; and `E[log pi]`, for the temperature.
 pub fn actor_loss(
-    actor_p: &[Tensor],
+    policy: Policy<'_>,
     critic: &[Tensor],
     batch: &Minibatch,
     eps: &Tensor,
     alpha: f64,
     best: Option<(&Tensor, Direction, f64)>,
 ) -> (Tensor, Tensor) {
-    let (mean, log_std) = actor(actor_p, &batch.obs);
-    let (a, logp) = sample(&mean, &log_std, eps);
+    let (mean, log_std) = actor(policy.params, &batch.obs);
+    let (a, logp) = sample(&mean, &log_std, eps, policy.squash_epsilon);
     let q = twin_q(critic, &batch.obs, &a).min_dim(0, false).0;
     let mut loss = (&logp * alpha - q).mean(Kind::Float);
     if let Some((best, direction, kappa)) = best {
-        let individual: Vec<Tensor> = actor_p[..6].iter().map(|t| t.view([-1])).collect();
+        let individual: Vec<Tensor> = policy.params[..6].iter().map(|t| t.view([-1])).collect();
         let diff = Tensor::cat(&individual, 0) - best;
         match direction {
             Direction::L1 => loss += diff.abs().sum(Kind::Float) * kappa,

@@ -113,7 +113,8 @@ fn the_one_pass_cpu_adam_is_the_torch_operation_adam() {
 #[test]
 fn one_thread_and_two_give_the_same_bits() {
     let layout = PolicyLayout { obs_dim: 7, act_dim: 2, hidden: [48, 40] };
-    let params = SacParams { lr: 1e-3, gamma: 0.99, tau: 0.01, direction: Direction::L2, kappa: 0.1 };
+    let params =
+        SacParams { lr: 1e-3, gamma: 0.99, tau: 0.01, direction: Direction::L2, kappa: 0.1, squash_epsilon: 0.0 };
     let mut rng = NoiseRng::new(9);
     let batches: Vec<Minibatch> = (0..4).map(|_| random_batch(&layout, 64, &mut rng)).collect();
     let mut runs = [1, 2].map(|threads| {
@@ -141,8 +142,13 @@ fn the_hand_written_gradients_are_autograds() {
     let mut rng = NoiseRng::new(7);
     let batch = random_batch(&layout, rows, &mut rng);
     let (eps_next, eps) = (normal(&mut rng, &[rows, 3]), normal(&mut rng, &[rows, 3]));
-    for (direction, kappa) in [(Direction::None, 0.0), (Direction::L1, 0.02), (Direction::L2, 0.3)] {
-        let params = SacParams { lr: 1e-2, gamma: 0.99, tau: 0.05, direction, kappa };
+    // The epsilon form with an epsilon large enough to move every gradient by more than the
+    // tolerance (SB3's 1e-6 moves only saturated actions).
+    for (direction, kappa, squash_epsilon) in
+        [(Direction::None, 0.0, 0.0), (Direction::L1, 0.02, 0.0), (Direction::L2, 0.3, 0.0), (Direction::L2, 0.3, 0.05)]
+    {
+        let params = SacParams { lr: 1e-2, gamma: 0.99, tau: 0.05, direction, kappa, squash_epsilon };
+        let policy = |params| reference::Policy { params, squash_epsilon: squash_epsilon as f64 };
         let mut sac = Sac::new(layout, params, cpu(), 5).unwrap();
         // Move every network off its initialisation (target != critic, alpha != 1).
         let best =
@@ -156,11 +162,19 @@ fn the_hand_written_gradients_are_autograds() {
 
         // The critics' step, by hand and by autograd of the reference loss at the same values.
         let (critic, target) = (leaves(&sac.critic), sac.target.flat.copy());
-        let loss = reference::critic_loss(&critic, &sac.target.views, &sac.actor.views, &batch, &eps_next, alpha, 0.99);
+        let loss = reference::critic_loss(
+            &critic,
+            &sac.target.views,
+            policy(&sac.actor.views),
+            &batch,
+            &eps_next,
+            alpha,
+            0.99,
+        );
         let next = actor_pass(&sac.actor.views, &batch.next_obs);
-        let next = Squashed::new(&next.mean, &next.log_std, &eps_next);
+        let next = Squashed::new(&next.mean, &next.log_std, &eps_next, squash_epsilon);
         let now = actor_pass(&sac.actor.views, &batch.obs);
-        let sample = Squashed::new(&now.mean, &now.log_std, &eps);
+        let sample = Squashed::new(&now.mean, &now.log_std, &eps, squash_epsilon);
         let step = sac.critic_opt.next_step();
         let (critic_loss, at_pi) = sac.critic_step(&batch, &sac.target_value(&batch, alpha, &next), &sample.a, step);
         assert!(
@@ -179,7 +193,7 @@ fn the_hand_written_gradients_are_autograds() {
             sac.actor_gradient(&batch, alpha, &now, &sample, at_pi, (direction != Direction::None).then_some(&best));
         let actor = leaves(&sac.actor);
         let guide = (direction != Direction::None).then_some((&best, direction, kappa));
-        let (loss, logp_mean) = reference::actor_loss(&actor, &sac.critic.views, &batch, &eps, alpha, guide);
+        let (loss, logp_mean) = reference::actor_loss(policy(&actor), &sac.critic.views, &batch, &eps, alpha, guide);
         let close = |x: f64, y: f64| (x - y).abs() <= 1e-5 * y.abs().max(1.0);
         assert!(close(step.loss, loss.double_value(&[])), "actor loss {} vs {}", step.loss, loss.double_value(&[]));
         assert!(close(step.logp_mean, logp_mean.double_value(&[])), "E[log pi]");
@@ -190,7 +204,7 @@ fn the_hand_written_gradients_are_autograds() {
 
         // The temperature: d/dlog_alpha of -log_alpha (log pi + target entropy).
         let log_alpha = Tensor::from_slice(&[sac.log_alpha]).set_requires_grad(true);
-        let (_, logp) = reference::sample(&now.mean, &now.log_std, &eps);
+        let (_, logp) = reference::sample(&now.mean, &now.log_std, &eps, squash_epsilon as f64);
         let want =
             flat_gradient(&reference::temperature_loss(&log_alpha, &logp, sac.target_entropy), &[log_alpha])[0] as f64;
         assert!(
@@ -207,7 +221,8 @@ fn the_hand_written_gradients_are_autograds() {
 #[test]
 fn the_checkpoint_keeps_the_fused_critic_order() {
     let layout = PolicyLayout { obs_dim: 4, act_dim: 2, hidden: [12, 10] };
-    let params = SacParams { lr: 1e-3, gamma: 0.99, tau: 0.1, direction: Direction::None, kappa: 0.0 };
+    let params =
+        SacParams { lr: 1e-3, gamma: 0.99, tau: 0.1, direction: Direction::None, kappa: 0.0, squash_epsilon: 0.0 };
     let mut rng = NoiseRng::new(11);
     let batches: Vec<Minibatch> = (0..3).map(|_| random_batch(&layout, 16, &mut rng)).collect();
     let mut sac = Sac::new(layout, params, cpu(), 2).unwrap();
@@ -244,8 +259,8 @@ fn the_checkpoint_keeps_the_fused_critic_order() {
 }
 
 /// The one-pass CPU loops are their torch operations (to f32 rounding): the squashed sample
-/// (clamped log-stds on both sides, `u` near 0 and large), its backward by rows, the clipped-Q
-/// loss with its rows (ties included) and the soft target.
+/// (clamped log-stds on both sides, `u` near 0 and large) in both forms of its squash correction,
+/// its backward by rows, the clipped-Q loss with its rows (ties included) and the soft target.
 #[test]
 fn the_cpu_loops_are_the_torch_operations() {
     let mut rng = NoiseRng::new(4);
@@ -254,48 +269,27 @@ fn the_cpu_loops_are_the_torch_operations() {
     let _ = mean.narrow(0, 0, 1).fill_(1e-4);
     let log_std = normal(&mut rng, &[rows, dims]) * 12.0;
     let eps = normal(&mut rng, &[rows, dims]);
-    let (cpu, torch) = (Squashed::new_cpu(&mean, &log_std, &eps), Squashed::new_torch(&mean, &log_std, &eps));
-    let close = |what: &str, x: &Tensor, y: &Tensor| {
-        let (x, y) = (to_vec(x), to_vec(y));
-        for (i, (p, q)) in x.iter().zip(&y).enumerate() {
-            assert!((p - q).abs() <= 2e-6 * q.abs().max(1.0), "{what}[{i}]: {p} by the loop vs {q} by torch");
+    let exact = squash_loops_match(&mean, &log_std, &eps, 0.0, &mut rng);
+    assert!(to_vec(&exact.keep).iter().all(|&k| k == 1.0), "the exact form keeps all of d log|det|/du");
+    for squash_epsilon in [1e-6, 0.05] {
+        let padded = squash_loops_match(&mean, &log_std, &eps, squash_epsilon, &mut rng);
+        // Saturated values (1 - a^2 far below epsilon) lose their share of d log|det|/du and
+        // their log-likelihood is lower than the exact one (log(1 - a^2 + e) > log(1 - a^2)).
+        let (keep, a) = (to_vec(&padded.keep), to_vec(&padded.a));
+        assert!(keep.iter().zip(&a).any(|(&k, &a)| 1.0 - a * a < 1e-9 && k < 1e-2), "saturated values keep ~0");
+        assert!(keep.iter().all(|&k| (0.0..=1.0).contains(&k)));
+        let below =
+            to_vec(&padded.logp).iter().zip(to_vec(&exact.logp)).all(|(&p, e)| p <= e + 1e-5 * e.abs().max(1.0));
+        assert!(below && to_vec(&padded.logp) != to_vec(&exact.logp), "epsilon {squash_epsilon} lowers log pi");
+        if squash_epsilon == 0.05 {
+            // SB3's own formula, `log(1 - a^2 + e)` on the squashed action, where f32 is precise.
+            let (_, sb3) = reference::sample(&mean, &log_std, &eps, squash_epsilon as f64);
+            for (i, (p, q)) in to_vec(&padded.logp).iter().zip(to_vec(&sb3)).enumerate() {
+                assert!((p - q).abs() <= 1e-4 * q.abs().max(1.0), "logp[{i}]: {p} vs SB3's form {q}");
+            }
         }
-    };
-    for (what, x, y) in [
-        ("a", &cpu.a, &torch.a),
-        ("logp", &cpu.logp, &torch.logp),
-        ("noise", &cpu.noise, &torch.noise),
-        ("inside", &cpu.inside, &torch.inside),
-    ] {
-        close(what, x, y);
     }
-    let inside = to_vec(&cpu.inside);
-    assert!(inside.contains(&0.0) && inside.contains(&1.0), "some log-stds clamped, some not");
-    // The backward from dL/da to fc2's output, row by row as the threads take it (two sides of
-    // the batch, a width with a tail past the last sixteen), is torch's row scatter, squash
-    // backward, heads' product and ReLU mask.
-    let width = 24;
-    let (h2, w_mean, w_log_std) =
-        (normal(&mut rng, &[rows, width]), normal(&mut rng, &[dims, width]), normal(&mut rng, &[dims, width]));
-    let da = normal(&mut rng, &[rows, dims]);
-    let partition = RowPartition::by(rows as usize, |r| r % 3 != 1);
-    let mut sides = HeadGradients::sides(&partition, &cpu, &w_mean, &w_log_std, &h2);
-    let parts = [0, 1].map(|j| da.index_select(0, &Tensor::from_slice(partition.side(j))));
-    for (side, part) in sides.iter_mut().zip(&parts) {
-        side.fill(part, 0.01);
-    }
-    let (du, dls, dz2) = HeadGradients::reunite(sides);
-    let da_torch = scatter_rows(&da, &partition, [&parts[0], &parts[1]]);
-    let (du_t, dls_t) = cpu.backward(&da_torch, 0.01);
-    close("du", &du, &du_t);
-    close("dlog_std", &dls, &dls_t);
-    let dz2_t =
-        h2.threshold_backward(&Tensor::cat(&[&du_t, &dls_t], 1).mm(&Tensor::cat(&[&w_mean, &w_log_std], 0)), 0.0);
-    for (i, (p, q)) in to_vec(&dz2).iter().zip(to_vec(&dz2_t)).enumerate() {
-        // Sums of 2|A| products, each by its own order.
-        assert!((p - q).abs() <= 1e-5 * q.abs().max(1.0), "dz2[{i}]: {p} by the loop vs {q} by torch");
-    }
-    assert!(to_vec(&dz2).contains(&0.0) && to_vec(&h2).iter().any(|&h| h > 0.0), "the mask both passes and stops");
+    let cpu = exact;
     let (q0, q1) = (normal(&mut rng, &[rows]), normal(&mut rng, &[rows]));
     q1.narrow(0, 0, 3).copy_(&q0.narrow(0, 0, 3));
     let (loop_q, torch_q) = (
@@ -330,6 +324,67 @@ fn the_cpu_loops_are_the_torch_operations() {
     assert!(y[5].is_nan() && y[6].is_nan(), "a NaN in either critic gives a NaN target");
 }
 
+/// The squashed sample by the loop and by torch at `squash_epsilon`, value by value, and its
+/// backward from a random `dL/da` by rows (two sides of the batch, a width with a tail past the
+/// last sixteen) against torch's row scatter, squash backward, heads' product and ReLU mask.
+/// Returns the loop's sample.
+fn squash_loops_match(
+    mean: &Tensor,
+    log_std: &Tensor,
+    eps: &Tensor,
+    squash_epsilon: f32,
+    rng: &mut NoiseRng,
+) -> Squashed {
+    let (rows, dims) = mean.size2().unwrap();
+    let (cpu, torch) = (
+        Squashed::new_cpu(mean, log_std, eps, squash_epsilon),
+        Squashed::new_torch(mean, log_std, eps, squash_epsilon),
+    );
+    let close = |what: &str, x: &Tensor, y: &Tensor| {
+        let (x, y) = (to_vec(x), to_vec(y));
+        for (i, (p, q)) in x.iter().zip(&y).enumerate() {
+            assert!(
+                (p - q).abs() <= 2e-6 * q.abs().max(1.0),
+                "{what}[{i}] at epsilon {squash_epsilon}: {p} by the loop vs {q} by torch"
+            );
+        }
+    };
+    for (what, x, y) in [
+        ("a", &cpu.a, &torch.a),
+        ("logp", &cpu.logp, &torch.logp),
+        ("noise", &cpu.noise, &torch.noise),
+        ("inside", &cpu.inside, &torch.inside),
+        ("keep", &cpu.keep, &torch.keep),
+    ] {
+        close(what, x, y);
+    }
+    let inside = to_vec(&cpu.inside);
+    assert!(inside.contains(&0.0) && inside.contains(&1.0), "some log-stds clamped, some not");
+    let width = 24;
+    let (h2, w_mean, w_log_std) =
+        (normal(rng, &[rows, width]), normal(rng, &[dims, width]), normal(rng, &[dims, width]));
+    let da = normal(rng, &[rows, dims]);
+    let partition = RowPartition::by(rows as usize, |r| r % 3 != 1);
+    let mut sides = HeadGradients::sides(&partition, &cpu, &w_mean, &w_log_std, &h2);
+    let parts = [0, 1].map(|j| da.index_select(0, &Tensor::from_slice(partition.side(j))));
+    for (side, part) in sides.iter_mut().zip(&parts) {
+        side.fill(part, 0.01);
+    }
+    let (du, dls, dz2) = HeadGradients::reunite(sides);
+    let da_torch = scatter_rows(&da, &partition, [&parts[0], &parts[1]]);
+    let (du_t, dls_t) = torch.backward(&da_torch, 0.01);
+    close("du", &du, &du_t);
+    close("dlog_std", &dls, &dls_t);
+    let dz2_t =
+        h2.threshold_backward(&Tensor::cat(&[&du_t, &dls_t], 1).mm(&Tensor::cat(&[&w_mean, &w_log_std], 0)), 0.0);
+    for (i, (p, q)) in to_vec(&dz2).iter().zip(to_vec(&dz2_t)).enumerate() {
+        // Sums of 2|A| products, each by its own order.
+        assert!((p - q).abs() <= 1e-5 * q.abs().max(1.0), "dz2[{i}]: {p} by the loop vs {q} by torch");
+    }
+    assert!(to_vec(&dz2).contains(&0.0) && to_vec(&h2).iter().any(|&h| h > 0.0), "the mask both passes and stops");
+    cpu
+}
+
 /// The CPU layer `relu(x w + b)` (torch's product, then bias and ReLU in one loop) is torch's
 /// `addmm` and ReLU, to f32 rounding, with either bias shape, a transposed weight and a NaN,
 /// which stays a NaN.
@@ -360,7 +415,7 @@ fn the_cpu_critic_loops_are_the_torch_operations() {
         let layout = PolicyLayout { obs_dim: 4, act_dim: acts, hidden };
         let mut sac = Sac::new(
             layout,
-            SacParams { lr: 1e-3, gamma: 0.99, tau: 0.1, direction: Direction::None, kappa: 0.0 },
+            SacParams { lr: 1e-3, gamma: 0.99, tau: 0.1, direction: Direction::None, kappa: 0.0, squash_epsilon: 0.0 },
             cpu(),
             8,
         )

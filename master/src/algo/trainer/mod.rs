@@ -109,6 +109,7 @@ impl<E: Evaluator> Trainer<E> {
                 tau: cfg.tau,
                 direction: cfg.direction,
                 kappa: cfg.kappa,
+                squash_epsilon: cfg.squash_epsilon as f32,
             };
             Some(Sac::new(layout, params, device, derive_seed(cfg.seed, stream::NETWORKS))?)
         } else {
