@@ -25,6 +25,10 @@ import tomllib
 NOT_SETTINGS = {"seed", "env", "generations", "max_sac_updates", "n_decay", "eval_episodes", "mean_eval_every",
                 "actor_eval_every", "checkpoint_every", "diversity_every", "task_timeout_s", "device"}
 
+# Keys added after older runs were made, with their defaults (what those runs ran with), so that a
+# run setting one shows it against a reference whose config.toml lacks it.
+ADDED_KEYS = {"crossover_partner": "mean", "squash_epsilon": 0.0}
+
 
 def load(run):
     with open(os.path.join(run, "config.toml"), "rb") as f:
@@ -55,7 +59,7 @@ def main():
     print("|---" * 11 + "|")
     for run, config, rows, evaluated in loaded:
         base = reference[config["preset"]]
-        changed = [f"{k}={v}" for k, v in config.items() if k not in NOT_SETTINGS and v != base.get(k, v)]
+        changed = [f"{k}={v}" for k, v in config.items() if k not in NOT_SETTINGS and v != base.get(k, ADDED_KEYS.get(k, v))]
         last = rows[-1]
         kinds = [r.get("best_kind") for r in rows]
         population = any(k in ("rl", "cx", "es") for k in kinds)
