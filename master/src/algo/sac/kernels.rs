@@ -219,7 +219,8 @@ pub fn squash(
                 keep[k] = 1.0;
                 exact
             } else {
-                let (jacobian, padded) = (exact.exp(), exact.exp() + squash_epsilon);
+                let jacobian = exact.exp();
+                let padded = jacobian + squash_epsilon;
                 keep[k] = jacobian / padded;
                 padded.ln()
             };
