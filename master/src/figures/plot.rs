@@ -10,7 +10,8 @@
 //!   their individuals;
 //! - `adaptive`: `N_RL`, `RL_Flag`, lambda and alpha per generation, each only where it moved.
 //!
-//! Ticks are integers or SI counts (`200k`, `1.2M`), with as many decimals as the axis needs.
+//! Ticks are integers or SI counts (`200k`, `1.2M`), with as many decimals as the axis needs. Each
+//! panel's legend sits in the corner where it hides the least of its curves.
 //!
 //! Curves of several seeds are put on one grid (100 points up to the shortest seed's end) by
 //! linear interpolation before the mean, min and max are taken.
@@ -167,10 +168,47 @@ where
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .label_font(("sans-serif", 12))
-        .position(SeriesLabelPosition::LowerRight)
+        .position(legend_corner(p, area.dim_in_pixel(), (x0, x1), (y0 - pad, y1 + pad)))
         .draw()
         .map_err(err)?;
     Ok(())
+}
+
+/// The corner of the plot where the legend hides the least of the curves: the one whose box (the
+/// legend's size, from its rows and longest label, in the panel's `pixels`) holds the fewest
+/// points, a point on a mean line counting twice a point only inside a band. Ties keep the
+/// lower right.
+fn legend_corner(p: &Panel, pixels: (u32, u32), xs: (f64, f64), ys: (f64, f64)) -> SeriesLabelPosition {
+    // The plot area: the panel less the label areas, the caption and the margins of draw_panel.
+    let (plot_w, plot_h) = ((pixels.0 as f64 - 76.0).max(1.0), (pixels.1 as f64 - 82.0).max(1.0));
+    let longest = p.series.iter().map(|s| s.label.chars().count()).max().unwrap_or(0) as f64;
+    let w = ((longest * 7.0 + 40.0) / plot_w).min(1.0) * (xs.1 - xs.0);
+    let h = ((p.series.len() as f64 * 17.0 + 10.0) / plot_h).min(1.0) * (ys.1 - ys.0);
+    let cost = |(left, bottom): (bool, bool)| -> usize {
+        let (bx0, by0) = (if left { xs.0 } else { xs.1 - w }, if bottom { ys.0 } else { ys.1 - h });
+        let (bx1, by1) = (bx0 + w, by0 + h);
+        let mut n = 0;
+        for s in &p.series {
+            for i in (0..s.x.len()).filter(|&i| (bx0..=bx1).contains(&s.x[i])) {
+                if (by0..=by1).contains(&s.mean[i]) {
+                    n += 2;
+                } else if s.lo[i] <= by1 && s.hi[i] >= by0 {
+                    n += 1;
+                }
+            }
+        }
+        n
+    };
+    [
+        ((false, true), SeriesLabelPosition::LowerRight),
+        ((true, false), SeriesLabelPosition::UpperLeft),
+        ((false, false), SeriesLabelPosition::UpperRight),
+        ((true, true), SeriesLabelPosition::LowerLeft),
+    ]
+    .into_iter()
+    .min_by_key(|(corner, _)| cost(*corner))
+    .map(|(_, pos)| pos)
+    .unwrap()
 }
 
 /// Draws `panels` stacked in a grid of `cols` columns, as `out.png` and `out.svg`.
@@ -509,6 +547,27 @@ mod tests {
         };
         assert!(!old.has_kinds());
         assert!(kinds_panel("old", &[old]).is_none(), "a run without kinds gets no kinds panel");
+    }
+
+    #[test]
+    fn the_legend_goes_to_the_emptiest_corner() {
+        let line = |ys: [f64; 2]| {
+            let x: Vec<f64> = (0..100).map(|i| i as f64 / 99.0).collect();
+            let y: Vec<f64> = x.iter().map(|t| ys[0] + (ys[1] - ys[0]) * t).collect();
+            Series { label: "curve".into(), x, mean: y.clone(), lo: y.clone(), hi: y }
+        };
+        let at = |ys: [f64; 2]| {
+            let p =
+                Panel { title: String::new(), x_label: String::new(), y_label: String::new(), series: vec![line(ys)] };
+            legend_corner(&p, (640, 420), (0.0, 1.0), (0.0, 1.0))
+        };
+        assert!(
+            matches!(at([0.0, 1.0]), SeriesLabelPosition::LowerRight),
+            "a rising curve leaves the lower right free"
+        );
+        assert!(matches!(at([1.0, 0.0]), SeriesLabelPosition::UpperRight), "a falling one the upper right");
+        assert!(matches!(at([0.0, 0.0]), SeriesLabelPosition::UpperLeft), "a flat one along the floor the top");
+        assert!(matches!(at([1.0, 1.0]), SeriesLabelPosition::LowerRight), "one along the ceiling the bottom");
     }
 
     #[test]
