@@ -9,7 +9,7 @@ usage() {
     cat <<'EOF'
 Usage: scripts/bench-paper.sh [--out DIR] [--results DIR] [--presets aesac,esac,sac]
                               [--envs HalfCheetah-v5] [--seeds 0,1,2] [--updates 100000]
-                              [--local-workers N] [--generations N] [--set KEY=VALUE]...
+                              [--local-workers N] [--set KEY=VALUE]...
 
 Runs every preset x task x seed to --updates SAC updates (seed by seed, so that a comparison
 is there early), one cell after another, into --out (default runs/paper), then writes the
@@ -20,19 +20,14 @@ population presets make 1000 updates a generation once the replay holds start_st
 transitions (aesac's phases catch up the generations the adaptive module skipped), so they run
 updates / 1000 generations where the first generation fills the replay (HalfCheetah-v5,
 Swimmer-v5) and more where early episodes are short (Hopper-v5, Walker2d-v5) or where only the
-exploration episodes feed it (replay_source=exploration); their ceiling is twice that (or
---generations N), and Eq. 13's lambda decays over updates / 1000 generations (n_decay)
-whatever they run. sac runs
+exploration episodes feed it (replay_source=exploration); their ceiling is twice that, and
+Eq. 13's lambda decays over updates / 1000 generations (n_decay) whatever they run. sac runs
 generations of one episode and one update per step after its random start steps (on
 HalfCheetah-v5, whose episodes are 1000 steps, updates / 1000 + 9 generations). es, with no
 SAC, runs updates / 1000 generations.
 
 --set KEY=VALUE (repeatable) changes a setting in every cell: an ablation. Give it its own
 --out and --results, since its cells have the names of the presets' own.
-
---generations N sets every cell's ceiling of generations instead. replay_source=exploration
-on Hopper-v5 and Walker2d-v5 needs it: there the replay fills from one random episode of
-about 25 steps a generation, so reaching start_steps takes about 400 generations (give 700).
 
 Time: on a 2-core machine of this project (one local worker, torch on both cores), a cell of
 100,000 updates takes 10-25 minutes on HalfCheetah-v5, depending on the machine: measured alone
@@ -49,7 +44,7 @@ EOF
 }
 
 root="$(cd "$(dirname "$0")/.." && pwd)"
-out=runs/paper results=docs/results/paper presets=aesac,esac,sac envs=HalfCheetah-v5 seeds=0,1,2 updates=100000 workers=() sets=() ceiling=
+out=runs/paper results=docs/results/paper presets=aesac,esac,sac envs=HalfCheetah-v5 seeds=0,1,2 updates=100000 workers=() sets=()
 while [ $# -gt 0 ]; do
     case "$1" in
         --out) out=$2; shift 2 ;;
@@ -59,14 +54,12 @@ while [ $# -gt 0 ]; do
         --seeds) seeds=$2; shift 2 ;;
         --updates) updates=$2; shift 2 ;;
         --local-workers) workers=(--local-workers "$2"); shift 2 ;;
-        --generations) ceiling=$2; shift 2 ;;
         --set) sets+=(--set "$2"); shift 2 ;;
         -h|--help) usage; exit 0 ;;
         *) echo "bench-paper.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
     esac
 done
 [[ $updates =~ ^[0-9]+$ ]] && [ "$updates" -ge 1000 ] || { echo "bench-paper.sh: --updates must be a whole number >= 1000, got $updates" >&2; exit 2; }
-[ -z "$ceiling" ] || { [[ $ceiling =~ ^[0-9]+$ ]] && [ "$ceiling" -ge 1 ]; } || { echo "bench-paper.sh: --generations must be a whole number >= 1, got $ceiling" >&2; exit 2; }
 cd "$root"
 if [ -n "${AERL_BIN:-}" ]; then
     # A fixed build (a directory holding aerl and aerl-worker), so that rebuilding the working
@@ -80,7 +73,6 @@ fi
 preset_of() { sed -n 's/^preset = "\(.*\)"$/\1/p' "$1/config.toml"; }
 
 generations() { # preset -> the generation ceiling of a cell (max_sac_updates ends it before, but for es)
-    [ -n "$ceiling" ] && { echo "$ceiling"; return; }
     case "$1" in
         sac) echo $(( updates + 10 )) ;;
         es) echo $(( updates / 1000 )) ;;
