@@ -163,24 +163,24 @@ where
             .label(s.label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
     }
+    let corner = legend_corner(p, chart.plotting_area().dim_in_pixel(), (x0, x1), (y0 - pad, y1 + pad));
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .label_font(("sans-serif", 12))
-        .position(legend_corner(p, area.dim_in_pixel(), (x0, x1), (y0 - pad, y1 + pad)))
+        .position(corner)
         .draw()
         .map_err(err)?;
     Ok(())
 }
 
 /// The corner of the plot where the legend hides the least of the curves: the one whose box (the
-/// legend's size, from its rows and longest label, in the panel's `pixels`) holds the fewest
-/// points, a point on a mean line counting twice a point only inside a band. Ties keep the
-/// lower right.
+/// legend's size, from its rows and longest label, against the plotting area's `pixels`) holds
+/// the fewest points, a point on a mean line counting twice a point only inside a band. Ties
+/// keep the lower right.
 fn legend_corner(p: &Panel, pixels: (u32, u32), xs: (f64, f64), ys: (f64, f64)) -> SeriesLabelPosition {
-    // The plot area: the panel less the label areas, the caption and the margins of draw_panel.
-    let (plot_w, plot_h) = ((pixels.0 as f64 - 76.0).max(1.0), (pixels.1 as f64 - 82.0).max(1.0));
+    let (plot_w, plot_h) = (f64::from(pixels.0.max(1)), f64::from(pixels.1.max(1)));
     let longest = p.series.iter().map(|s| s.label.chars().count()).max().unwrap_or(0) as f64;
     let w = ((longest * 7.0 + 40.0) / plot_w).min(1.0) * (xs.1 - xs.0);
     let h = ((p.series.len() as f64 * 17.0 + 10.0) / plot_h).min(1.0) * (ys.1 - ys.0);
@@ -559,7 +559,7 @@ mod tests {
         let at = |ys: [f64; 2]| {
             let p =
                 Panel { title: String::new(), x_label: String::new(), y_label: String::new(), series: vec![line(ys)] };
-            legend_corner(&p, (640, 420), (0.0, 1.0), (0.0, 1.0))
+            legend_corner(&p, (570, 340), (0.0, 1.0), (0.0, 1.0))
         };
         assert!(
             matches!(at([0.0, 1.0]), SeriesLabelPosition::LowerRight),
