@@ -141,6 +141,11 @@ pub struct Config {
     pub replay_source: ReplaySource,
     /// Uniform random exploration (and no update) while the replay holds fewer transitions.
     pub start_steps: usize,
+    /// A SAC phase whose replay holds fewer than `start_steps` transitions runs uniform random
+    /// episodes until it does, as SAC takes its random start steps. `false` (the paper): one
+    /// phase's `sac_explore_episodes`, so the population's episodes (or, with
+    /// `replay_source = "exploration"`, many phases) fill it.
+    pub start_steps_at_once: bool,
     /// Stochastic episodes of the SAC actor per SAC phase.
     pub sac_explore_episodes: usize,
     /// Gradient steps per SAC phase; 0 = one per environment step the phase's exploration
@@ -210,6 +215,7 @@ impl Config {
             replay_capacity: 1_000_000,
             replay_source: ReplaySource::All,
             start_steps: 10_000,
+            start_steps_at_once: false,
             sac_explore_episodes: 1,
             sac_updates_per_phase: 1000,
             sac_catch_up: true,
@@ -392,6 +398,19 @@ impl Config {
         if self.generations == 0 {
             bail!("generations must be at least 1");
         }
+        if self.start_steps > self.replay_capacity {
+            bail!(
+                "start_steps = {} exceeds replay_capacity = {}: the replay could never hold them and SAC would never update",
+                self.start_steps,
+                self.replay_capacity
+            );
+        }
+        if self.start_steps_at_once && self.sac_updates_per_phase == 0 {
+            bail!(
+                "start_steps_at_once = true with sac_updates_per_phase = 0 would make start_steps updates in one phase; \
+                 set sac_updates_per_phase >= 1 (preset sac takes its random start steps one episode a generation)"
+            );
+        }
         if self.batch_size == 0 || self.replay_capacity < self.batch_size {
             bail!("batch_size = {} must be in [1, replay_capacity = {}]", self.batch_size, self.replay_capacity);
         }
@@ -491,8 +510,18 @@ mod tests {
             "{}",
             bad("squash_epsilon=-1e-6")
         );
+        assert!(
+            bad("start_steps=2000000").contains("start_steps = 2000000 exceeds replay_capacity = 1000000"),
+            "{}",
+            bad("start_steps=2000000")
+        );
+        let mut sac = Config::preset("sac").unwrap();
+        sac.start_steps_at_once = true;
+        let e = format!("{:#}", sac.validate().unwrap_err());
+        assert!(e.contains("start_steps_at_once = true with sac_updates_per_phase = 0"), "{e}");
         assert_eq!(bad("l_min=0.3"), "");
         assert_eq!(bad("squash_epsilon=1e-6"), "");
+        assert_eq!(bad("start_steps_at_once=true"), "");
     }
 
     #[test]

@@ -19,7 +19,7 @@ use aerl_master::algo::adam::Adam;
 use aerl_master::algo::es::{Member, NoiseTable, centered_ranks, gradient};
 use aerl_master::algo::schedule::mutation_rate;
 use aerl_master::algo::trainer::Trainer;
-use aerl_master::config::{Config, CrossoverPartner, EsGradientOver};
+use aerl_master::config::{Config, CrossoverPartner, EsGradientOver, ReplaySource};
 use aerl_master::outputs::metrics::Row;
 use aerl_master::runtime::evaluator::{Batch, EvalTask, Evaluator, InProcess};
 use aerl_worker::{EnvId, Mode, Rollout};
@@ -373,6 +373,41 @@ fn a_triggered_phase_runs_the_updates_of_every_generation_since_the_last() {
             } else {
                 assert_eq!((row.phase_updates, row.alpha_loss), (0, 0.0));
             }
+        }
+    }
+}
+
+/// With only the exploration episodes in the replay, the SAC phase's one random episode is all
+/// a phase adds, so the first phase makes no update. `start_steps_at_once` takes SAC's random
+/// start steps in that phase: random episodes, all into the replay, until it holds
+/// `start_steps`; then the phase updates.
+#[test]
+fn start_steps_at_once_fills_the_replay_in_the_first_phase() {
+    for at_once in [false, true] {
+        let mut cfg = small("esac");
+        cfg.replay_source = ReplaySource::Exploration;
+        cfg.start_steps = 500;
+        cfg.start_steps_at_once = at_once;
+        cfg.generations = 1;
+        let (mut t, log) = trainer(&cfg);
+        let row = t.step().unwrap();
+        assert!(row.sac_phase);
+        let random: Vec<usize> = log
+            .borrow()
+            .iter()
+            .filter(|(tasks, _)| tasks.iter().all(|t| t.mode == Mode::Random))
+            .flat_map(|(_, out)| out.iter().map(|r| r.steps as usize))
+            .collect();
+        let steps: usize = random.iter().sum();
+        assert_eq!(row.replay_exploration, 1.0, "at_once {at_once}: only exploration episodes in the replay");
+        if at_once {
+            assert!(steps >= cfg.start_steps, "{steps} random steps, start_steps {}", cfg.start_steps);
+            assert!(random.len() > 1, "{} random episodes", random.len());
+            assert_eq!(row.phase_updates, cfg.sac_updates_per_phase);
+        } else {
+            assert_eq!(random.len(), cfg.sac_explore_episodes);
+            assert!(steps < cfg.start_steps, "one random Hopper episode of {steps} steps");
+            assert_eq!(row.phase_updates, 0);
         }
     }
 }

@@ -15,21 +15,31 @@ impl<E: Evaluator> Trainer<E> {
     /// Submits a SAC phase's exploration episodes of the actor (uniform random actions until the
     /// replay holds `start_steps` transitions).
     pub(super) fn explore(&mut self) -> anyhow::Result<Batch> {
+        self.explore_episodes(self.cfg.sac_explore_episodes)
+    }
+
+    /// Submits `episodes` exploration episodes of the actor, random or stochastic as
+    /// [`Trainer::explore`]'s.
+    fn explore_episodes(&mut self, episodes: usize) -> anyhow::Result<Batch> {
         let replay_len = self.replay.as_ref().unwrap().len();
         let mode = if replay_len < self.cfg.start_steps { Mode::Random } else { Mode::Stochastic };
         let blob = Base::from(self.sac.as_ref().unwrap().actor_blob());
-        let tasks: Vec<EvalTask> = (0..self.cfg.sac_explore_episodes)
-            .map(|_| EvalTask::unmutated(blob.clone(), mode, self.explore_rng.next_u64(), true))
-            .collect();
+        let tasks: Vec<EvalTask> =
+            (0..episodes).map(|_| EvalTask::unmutated(blob.clone(), mode, self.explore_rng.next_u64(), true)).collect();
         self.evaluator.submit(tasks)
     }
 
-    /// The rest of a SAC phase: collects the exploration episodes, then runs
+    /// The rest of a SAC phase: collects the exploration episodes (with `start_steps_at_once`,
+    /// random ones until the replay holds `start_steps` transitions), then runs
     /// `generations_owed x sac_updates_per_phase` updates (0: one per exploration step) once the
     /// replay holds `start_steps` transitions, the first `direction_steps` of them directed
     /// towards this generation's best individual.
     pub(super) fn train(&mut self, exploration: Batch, generations_owed: u64) -> anyhow::Result<PhaseStats> {
-        let explored: u64 = self.collect(exploration, |_| Source::Exploration)?.iter().map(|r| r.steps as u64).sum();
+        let out = self.collect(exploration, |_| Source::Exploration)?;
+        let explored: u64 = out.iter().map(|r| r.steps as u64).sum();
+        if self.cfg.start_steps_at_once {
+            self.fill_to_start_steps(explored as f64 / out.len().max(1) as f64)?;
+        }
         let updates = if self.cfg.sac_updates_per_phase == 0 {
             explored
         } else {
@@ -53,6 +63,30 @@ impl<E: Evaluator> Trainer<E> {
         }
         stats.seconds = t.elapsed().as_secs_f64();
         Ok(stats)
+    }
+
+    /// SAC's random start steps all at once (`start_steps_at_once`): uniform random episodes
+    /// until the replay holds `start_steps` transitions, each round as many as the remaining
+    /// steps over the previous round's mean episode length `mean_steps`.
+    fn fill_to_start_steps(&mut self, mut mean_steps: f64) -> anyhow::Result<()> {
+        loop {
+            let held = self.replay.as_ref().unwrap().len();
+            if held >= self.cfg.start_steps {
+                return Ok(());
+            }
+            let episodes = ((self.cfg.start_steps - held) as f64 / mean_steps.max(1.0)).ceil().clamp(1.0, 1024.0);
+            let batch = self.explore_episodes(episodes as usize)?;
+            let out = self.collect(batch, |_| Source::Exploration)?;
+            let steps: u64 = out.iter().map(|r| r.steps as u64).sum();
+            if self.replay.as_ref().unwrap().len() <= held {
+                anyhow::bail!(
+                    "start_steps_at_once: {} random episodes ({steps} steps) added nothing to the replay, which holds {held} of start_steps = {}",
+                    out.len(),
+                    self.cfg.start_steps
+                );
+            }
+            mean_steps = steps as f64 / out.len().max(1) as f64;
+        }
     }
 }
 
