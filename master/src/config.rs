@@ -69,9 +69,9 @@ pub struct Config {
     pub seed: u64,
     /// Generations to run; also `n_decay` of Eq. 13 unless `n_decay` is set.
     pub generations: u64,
-    /// A budget of SAC updates: the run also ends after the generation in which `sac_updates`
-    /// reaches it (0 = none). For `sac` on tasks whose episodes end early, where a generation's
-    /// updates are its episode's steps.
+    /// A budget of SAC updates (0 = none): the phase that reaches it stops there, and the run
+    /// ends with that generation. For `sac` on tasks whose episodes end early, where a
+    /// generation's updates are its episode's steps.
     pub max_sac_updates: u64,
 
     /// Width of both hidden layers of actor and critics (paper Fig. 2: 256).

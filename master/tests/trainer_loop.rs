@@ -161,19 +161,31 @@ fn evaluating_the_es_mean_and_the_actor_changes_nothing_else() {
     }
 }
 
-/// `max_sac_updates` ends a run after the generation in which the updates reach it, whatever
-/// `generations` says: the budget of `sac` on a task whose episodes end early.
+/// `max_sac_updates` ends a run with the generation whose phase reaches it, whatever
+/// `generations` says (the budget of `sac` on a task whose episodes end early), and that phase
+/// stops at the budget: `sac`'s phase of one episode's steps and `esac`'s of 10 updates both
+/// overshoot a budget of 295 otherwise.
 #[test]
-fn a_budget_of_updates_ends_the_run() {
-    let mut cfg = small("sac");
-    cfg.generations = 100_000;
-    cfg.max_sac_updates = 300;
-    let ev = InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 1).unwrap();
-    let mut t = Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap();
-    let mut rows = Vec::new();
-    assert!(t.run(|r| rows.push(r.clone())).unwrap(), "the run ends by its budget");
-    let (last, before) = (&rows[rows.len() - 1], &rows[rows.len() - 2]);
-    assert!(before.sac_updates < 300 && last.sac_updates >= 300, "{} then {}", before.sac_updates, last.sac_updates);
-    assert_eq!(t.generation(), rows.len() as u64);
-    assert!(rows.iter().all(|r| r.kinds == vec!["actor"; r.fitness.len()]), "sac's rows label its evaluation episodes");
+fn a_budget_of_updates_ends_the_run_at_the_budget() {
+    for preset in ["sac", "esac"] {
+        let mut cfg = small(preset);
+        cfg.generations = 100_000;
+        cfg.max_sac_updates = 295;
+        let ev = InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 1).unwrap();
+        let mut t = Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap();
+        let mut rows = Vec::new();
+        assert!(t.run(|r| rows.push(r.clone())).unwrap(), "{preset}: the run ends by its budget");
+        let (last, before) = (&rows[rows.len() - 1], &rows[rows.len() - 2]);
+        assert!(before.sac_updates < 295, "{preset}: {} before the last generation", before.sac_updates);
+        assert_eq!(last.sac_updates, 295, "{preset}: the last phase stops at the budget");
+        assert_eq!(t.generation(), rows.len() as u64);
+        if preset == "esac" {
+            assert_eq!(last.phase_updates, 5, "esac: the last phase makes the 5 updates left of its 10");
+        } else {
+            assert!(
+                rows.iter().all(|r| r.kinds == vec!["actor"; r.fitness.len()]),
+                "sac's rows label its evaluation episodes"
+            );
+        }
+    }
 }

@@ -33,7 +33,7 @@ impl<E: Evaluator> Trainer<E> {
     /// random ones until the replay holds `start_steps` transitions), then runs
     /// `generations_owed x sac_updates_per_phase` updates (0: one per exploration step) once the
     /// replay holds `start_steps` transitions, the first `direction_steps` of them directed
-    /// towards this generation's best individual.
+    /// towards this generation's best individual. No more than `max_sac_updates` leaves.
     pub(super) fn train(&mut self, exploration: Batch, generations_owed: u64) -> anyhow::Result<PhaseStats> {
         let out = self.collect(exploration, |_| Source::Exploration)?;
         let explored: u64 = out.iter().map(|r| r.steps as u64).sum();
@@ -50,6 +50,11 @@ impl<E: Evaluator> Trainer<E> {
             return Ok(stats);
         }
         let sac = self.sac.as_mut().unwrap();
+        // The budget is a ceiling: a phase (a catch-up one too) stops where it reaches it.
+        let updates = match self.cfg.max_sac_updates {
+            0 => updates,
+            max => updates.min(max.saturating_sub(sac.updates)),
+        };
         // phi_best is frozen for the phase (a constant, no gradient).
         let directed = self.cfg.direction != Direction::None && self.cfg.uses_population();
         let best = directed.then(|| sac.constant(&self.last_best));
