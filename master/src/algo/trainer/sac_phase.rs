@@ -33,7 +33,7 @@ impl<E: Evaluator> Trainer<E> {
     /// random ones until the replay holds `start_steps` transitions), then runs
     /// `generations_owed x sac_updates_per_phase` updates (0: one per exploration step) once the
     /// replay holds `start_steps` transitions, the first `direction_steps` of them directed
-    /// towards this generation's best individual. No more than `max_sac_updates` leaves.
+    /// towards this generation's best individual; never past `max_sac_updates`.
     pub(super) fn train(&mut self, exploration: Batch, generations_owed: u64) -> anyhow::Result<PhaseStats> {
         let out = self.collect(exploration, |_| Source::Exploration)?;
         let explored: u64 = out.iter().map(|r| r.steps as u64).sum();
