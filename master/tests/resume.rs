@@ -147,3 +147,120 @@ fn damaged_checkpoints_are_refused_and_the_previous_one_offered() {
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("another configuration"));
     std::fs::remove_dir_all(&base).unwrap();
 }
+
+/// The run `cfg` makes undisturbed, into `dir`.
+fn undisturbed(cfg: &Path, dir: &Path) -> Vec<BTreeMap<String, Value>> {
+    let out = aerl().args(["train", "--config"]).arg(cfg).arg("--run-dir").arg(dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    rows(dir)
+}
+
+/// Temporary files (`.NAME.tmp`) left in `dir`.
+fn temp_files(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect()
+}
+
+/// `aerl resume RUN --checkpoint` of the checkpoint one generation before the end of `run`.
+fn resume_from_the_previous_checkpoint(run: &Path) -> std::process::Output {
+    let previous = run.join(format!("checkpoint-{:08}.ckpt", 2 * N - 1));
+    aerl().arg("resume").arg(run).arg("--checkpoint").arg(previous).output().unwrap()
+}
+
+#[test]
+fn a_resume_that_fails_while_rewriting_the_metrics_loses_no_row() {
+    let base = scratch("rewrite");
+    let cfg = config(&base);
+    let reference = undisturbed(&cfg, &base.join("a"));
+    let run = base.join("b");
+    assert_eq!(undisturbed(&cfg, &run), reference);
+    // A directory where the resume writes the new metrics.csv: it fails after metrics.jsonl
+    // was rewritten, and before the CSV is.
+    let obstacle = run.join(".metrics.csv.tmp");
+    std::fs::create_dir(&obstacle).unwrap();
+    let out = resume_from_the_previous_checkpoint(&run);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the resume went through its obstacle");
+    assert!(err.contains("metrics.csv"), "the failure does not name the file: {err}");
+    // Every row the checkpoint holds is still on disk, whole.
+    assert_eq!(rows(&run), reference[..2 * N - 1], "the failed resume lost or damaged rows");
+    std::fs::remove_dir(&obstacle).unwrap();
+    let out = resume_from_the_previous_checkpoint(&run);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(rows(&run), reference, "the resumed run differs from the undisturbed one");
+    assert_eq!(temp_files(&run), Vec::<String>::new());
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
+fn metrics_rows_lost_after_a_checkpoint_come_back_from_it() {
+    let base = scratch("unsynced");
+    let cfg = config(&base);
+    let reference = undisturbed(&cfg, &base.join("a"));
+    let run = base.join("b");
+    undisturbed(&cfg, &run);
+    // The page cache lost the last two rows (the newest checkpoint covers both) and cut a line.
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let cut = lines[..2 * N - 2].join("\n") + "\n" + &lines[2 * N - 2][..20];
+    std::fs::write(run.join("metrics.jsonl"), cut).unwrap();
+    let out = resume_from_the_previous_checkpoint(&run);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(rows(&run), reference, "the rows lost after the checkpoint did not come back");
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 2 * N + 1, "metrics.csv is not one header and one line a generation:\n{csv}");
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+/// A tmpfs of `size` mounted at `at` for as long as it lives (tests run as root in CI).
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(at: &Path, size: &str) -> Option<Tmpfs> {
+        std::fs::create_dir_all(at).unwrap();
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(at)
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then(|| Tmpfs(at.to_path_buf()))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_fails_the_run_clearly_and_leaves_it_resumable() {
+    let base = scratch("full-disk");
+    let cfg = config(&base);
+    let reference = undisturbed(&cfg, &base.join("a"));
+    let whole = std::fs::read_dir(base.join("a")).unwrap().map(|e| e.unwrap().metadata().unwrap().len()).sum::<u64>();
+    // Room for about two thirds of the run directory (checkpoints grow with the replay).
+    let Some(disk) = Tmpfs::mount(&base.join("disk"), &format!("{}k", whole * 2 / 3 / 1024)) else {
+        panic!("cannot mount a tmpfs (the test needs root, as CI runs it): run it as root");
+    };
+    let run = disk.0.join("run");
+    let out = aerl().args(["train", "--config"]).arg(&cfg).arg("--run-dir").arg(&run).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the run did not fail on a full disk ({whole} bytes on a smaller tmpfs)");
+    assert!(err.contains("is full") && err.contains("aerl resume"), "the failure does not say the disk is full: {err}");
+    assert_eq!(temp_files(&run), Vec::<String>::new(), "a temporary file survived the error");
+    let done = rows(&run).len();
+    assert!(done < 2 * N, "the disk filled only after the run ({done} rows)");
+    // Moved to a disk with room, the run goes on from its last checkpoint.
+    let moved = base.join("moved");
+    let cp = Command::new("cp").arg("-a").arg(&run).arg(&moved).status().unwrap();
+    assert!(cp.success());
+    drop(disk);
+    let out = aerl().arg("resume").arg(&moved).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(rows(&moved), reference, "the run resumed after a full disk differs from the undisturbed one");
+    std::fs::remove_dir_all(&base).unwrap();
+}

@@ -11,7 +11,7 @@ use serde::{Serialize, de::DeserializeOwned};
 
 const MAGIC: &[u8; 8] = b"AERLCKPT";
 /// Version of the checkpoint format.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 const HEADER: usize = 8 + 4 + 8 + 8 + 8;
 /// How many checkpoints are kept.
 const KEEP: usize = 2;

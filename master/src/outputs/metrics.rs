@@ -1,14 +1,17 @@
 //! Where the per-generation rows go: `metrics.jsonl` (every field, the reference),
 //! `metrics.csv` (the scalar fields, for spreadsheets) and TensorBoard event files under
-//! `tensorboard/` (the scalars, by tag, step = generation). Each row is flushed as it is written,
-//! so a crash loses at most the generation in progress.
+//! `tensorboard/` (the scalars, by tag, step = generation). Each row is written as it is made,
+//! and the files are fsynced before every checkpoint ([`Metrics::sync`]), so a crash loses at
+//! most the rows after the last checkpoint, which a resume recomputes.
 //!
-//! On resume the three are rebuilt from the JSONL rows the checkpoint covers, so no sink ever
-//! holds a generation twice.
+//! A checkpoint also holds the JSONL lines of the rows before it ([`Metrics::lines`]): on resume
+//! the three sinks are rebuilt from those, `metrics.jsonl` and `metrics.csv` each written whole
+//! and atomically (see [`crate::outputs::write_atomic`]), so no sink ever holds a generation twice
+//! and no crash during a resume loses a row.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::io::Write;
+use std::path::Path;
 
 use anyhow::Context;
 use serde::Serialize;
@@ -17,7 +20,7 @@ use syntaxdot_summary::SummaryWriter;
 
 /// Fields of a [`Row`] that depend on where and when rollouts ran (clock, workers, wire), not
 /// on the algorithm: two runs of one config agree on every other field, bit for bit.
-pub const RUNTIME_FIELDS: [&str; 14] = [
+pub const RUNTIME_FIELDS: [&str; 15] = [
     "wall_time_s",
     "learner_s",
     "workers",
@@ -32,6 +35,7 @@ pub const RUNTIME_FIELDS: [&str; 14] = [
     "rejected_run",
     "rejected_unknown_task",
     "rejected_invalid",
+    "dropped_inbox",
 ];
 
 /// One metrics row per generation (SPEC section 6).
@@ -134,10 +138,12 @@ pub const TENSORBOARD_TAGS: [(&str, &str); 24] = [
 
 /// The three sinks of one run directory.
 pub struct Metrics {
-    jsonl: BufWriter<File>,
-    csv: BufWriter<File>,
+    jsonl: File,
+    csv: File,
     csv_columns: Option<Vec<String>>,
     tensorboard: SummaryWriter<File>,
+    /// Every row written so far, as its `metrics.jsonl` line (no newline): what a checkpoint keeps.
+    lines: Vec<String>,
 }
 
 /// A row field as a number (booleans as 0/1), if it is a scalar.
@@ -149,9 +155,60 @@ fn scalar(v: &Value) -> Option<f64> {
     }
 }
 
+/// The scalar columns of a CSV whose first row is `row` (a null field, the ES mean's return
+/// where it was not evaluated, is a scalar column with empty cells).
+fn csv_columns(row: &serde_json::Map<String, Value>) -> Vec<String> {
+    row.iter().filter(|(_, v)| v.is_null() || scalar(v).is_some()).map(|(k, _)| k.clone()).collect()
+}
+
+/// One CSV line of `row` over `columns`, with its newline.
+fn csv_line(columns: &[String], row: &serde_json::Map<String, Value>) -> String {
+    let cells: Vec<String> =
+        columns.iter().map(|k| row.get(k).and_then(scalar).map_or(String::new(), |v| v.to_string())).collect();
+    format!("{}\n", cells.join(","))
+}
+
+/// Names the disk as the cause where an error is a full disk, and says how to go on.
+pub fn explain_io(e: anyhow::Error, dir: &Path) -> anyhow::Error {
+    let full = e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::StorageFull || io.raw_os_error() == Some(libc::ENOSPC))
+    });
+    if full {
+        e.context(format!(
+            "the disk holding {} is full: free some space, then continue the run with `aerl resume {}` (it goes on \
+             from its last checkpoint)",
+            dir.display(),
+            dir.display()
+        ))
+    } else {
+        e
+    }
+}
+
 impl Metrics {
-    /// Fresh sinks in `dir` holding the rows `kept` (JSON objects, as `metrics.jsonl` has them).
-    fn create(dir: &Path, kept: &[serde_json::Map<String, Value>]) -> anyhow::Result<Self> {
+    /// Sinks in `dir` holding the rows `kept` (their `metrics.jsonl` lines): the JSONL and CSV
+    /// files are written whole, atomically, then appended to.
+    fn create(dir: &Path, kept: Vec<String>) -> anyhow::Result<Self> {
+        let rows: Vec<serde_json::Map<String, Value>> = kept
+            .iter()
+            .enumerate()
+            .map(|(i, l)| match serde_json::from_str::<Value>(l) {
+                Ok(Value::Object(m)) => Ok(m),
+                _ => Err(anyhow::anyhow!("row {} the checkpoint keeps is not a metrics row", i + 1)),
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let jsonl_path = dir.join("metrics.jsonl");
+        let csv_path = dir.join("metrics.csv");
+        let jsonl_text: String = kept.iter().map(|l| format!("{l}\n")).collect();
+        super::write_atomic(&jsonl_path, jsonl_text.as_bytes())?;
+        let csv_columns = rows.first().map(csv_columns);
+        let csv_text = match &csv_columns {
+            Some(cols) => format!("{}\n", cols.join(",")) + &rows.iter().map(|r| csv_line(cols, r)).collect::<String>(),
+            None => String::new(),
+        };
+        super::write_atomic(&csv_path, csv_text.as_bytes())?;
+
         let tb_dir = dir.join("tensorboard");
         if tb_dir.exists() {
             std::fs::remove_dir_all(&tb_dir).with_context(|| format!("cannot clear {}", tb_dir.display()))?;
@@ -160,43 +217,39 @@ impl Metrics {
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let tb_path = tb_dir.join(format!("events.out.tfevents.{stamp}.aerl"));
         let tb = File::create(&tb_path).with_context(|| format!("cannot create {}", tb_path.display()))?;
-        let open = |name: &str| -> anyhow::Result<BufWriter<File>> {
-            let p: PathBuf = dir.join(name);
-            Ok(BufWriter::new(File::create(&p).with_context(|| format!("cannot create {}", p.display()))?))
+        let append = |p: &Path| {
+            std::fs::OpenOptions::new().append(true).open(p).with_context(|| format!("cannot open {}", p.display()))
         };
         let mut m = Metrics {
-            jsonl: open("metrics.jsonl")?,
-            csv: open("metrics.csv")?,
-            csv_columns: None,
+            jsonl: append(&jsonl_path)?,
+            csv: append(&csv_path)?,
+            csv_columns,
             tensorboard: SummaryWriter::new(tb).context("cannot start the TensorBoard event file")?,
+            lines: kept,
         };
-        for row in kept {
-            m.write_value(row)?;
+        for row in &rows {
+            m.write_tensorboard(row)?;
         }
         Ok(m)
     }
 
     /// New sinks for a new run in `dir`.
     pub fn new(dir: &Path) -> anyhow::Result<Self> {
-        Metrics::create(dir, &[])
+        Metrics::create(dir, Vec::new())
     }
 
-    /// Sinks of a resumed run: the first `generations` rows of `metrics.jsonl` are kept, the
-    /// rest (computed after the checkpoint) dropped, and CSV and TensorBoard rebuilt from them.
-    pub fn resume(dir: &Path, generations: u64) -> anyhow::Result<Self> {
-        let path = dir.join("metrics.jsonl");
-        // Only the kept rows are parsed: a line cut short by a crash lies beyond them.
-        let kept = read_first_rows(dir, generations as usize)?;
-        anyhow::ensure!(
-            kept.len() as u64 == generations,
-            "{} holds {} rows but the checkpoint is at generation {generations}",
-            path.display(),
-            kept.len()
-        );
-        Metrics::create(dir, &kept)
+    /// Sinks of a resumed run in `dir`, rebuilt from `lines`, the rows its checkpoint keeps (the
+    /// rows on disk after them, computed after the checkpoint, are dropped).
+    pub fn resume(dir: &Path, lines: Vec<String>) -> anyhow::Result<Self> {
+        Metrics::create(dir, lines)
     }
 
-    /// Appends one generation's row to every sink and flushes them.
+    /// The `metrics.jsonl` lines of every row so far.
+    pub fn lines(&self) -> &[String] {
+        &self.lines
+    }
+
+    /// Appends one generation's row to every sink.
     pub fn write(&mut self, row: &Row) -> anyhow::Result<()> {
         match serde_json::to_value(row)? {
             Value::Object(m) => self.write_value(&m),
@@ -205,22 +258,21 @@ impl Metrics {
     }
 
     fn write_value(&mut self, row: &serde_json::Map<String, Value>) -> anyhow::Result<()> {
-        serde_json::to_writer(&mut self.jsonl, row)?;
-        self.jsonl.write_all(b"\n")?;
-        self.jsonl.flush()?;
-
-        // A null field (the ES mean's return where it was not evaluated) is a scalar column with empty cells.
+        let line = serde_json::to_string(row)?;
+        self.jsonl.write_all(format!("{line}\n").as_bytes()).context("cannot append to metrics.jsonl")?;
+        self.lines.push(line);
+        let mut text = String::new();
         let columns = self.csv_columns.get_or_insert_with(|| {
-            row.iter().filter(|(_, v)| v.is_null() || scalar(v).is_some()).map(|(k, _)| k.clone()).collect()
+            let cols = csv_columns(row);
+            text = format!("{}\n", cols.join(","));
+            cols
         });
-        if self.csv.get_ref().metadata()?.len() == 0 && self.csv.buffer().is_empty() {
-            writeln!(self.csv, "{}", columns.join(","))?;
-        }
-        let cells: Vec<String> =
-            columns.iter().map(|k| row.get(k).and_then(scalar).map_or(String::new(), |v| v.to_string())).collect();
-        writeln!(self.csv, "{}", cells.join(","))?;
-        self.csv.flush()?;
+        text += &csv_line(columns, row);
+        self.csv.write_all(text.as_bytes()).context("cannot append to metrics.csv")?;
+        self.write_tensorboard(row)
+    }
 
+    fn write_tensorboard(&mut self, row: &serde_json::Map<String, Value>) -> anyhow::Result<()> {
         let step = row.get("generation").and_then(Value::as_i64).context("a metrics row without its generation")?;
         for (tag, field) in TENSORBOARD_TAGS {
             if let Some(v) = row.get(field).and_then(scalar) {
@@ -229,6 +281,13 @@ impl Metrics {
                     .context("cannot write the TensorBoard event file")?;
             }
         }
+        Ok(())
+    }
+
+    /// Puts the JSONL and CSV rows on disk (fsync), before a checkpoint that follows them.
+    pub fn sync(&self) -> anyhow::Result<()> {
+        self.jsonl.sync_data().context("cannot sync metrics.jsonl")?;
+        self.csv.sync_data().context("cannot sync metrics.csv")?;
         Ok(())
     }
 }

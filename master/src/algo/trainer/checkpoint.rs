@@ -38,6 +38,9 @@ pub struct TrainerState {
     pub last_best: Vec<f32>,
     pub sac: Option<crate::algo::sac::SacState>,
     pub replay: Option<crate::algo::replay::ReplayState>,
+    /// The `metrics.jsonl` lines of the generations before this checkpoint: a resume rebuilds
+    /// the metrics files from them, so a row lost with the page cache is not lost to the run.
+    pub metrics_rows: Vec<String>,
 }
 
 impl<E: Evaluator> Trainer<E> {
@@ -48,15 +51,24 @@ impl<E: Evaluator> Trainer<E> {
         device: LearnerDevice,
         evaluator: E,
         run_dir: &Path,
-        state: TrainerState,
+        mut state: TrainerState,
         checkpoint: &Path,
     ) -> anyhow::Result<Self> {
         let (cfg, _) = crate::outputs::run_config(run_dir)?;
         let mut t = Trainer::new(cfg, device, evaluator, None)?;
+        let rows = std::mem::take(&mut state.metrics_rows);
+        anyhow::ensure!(
+            rows.len() as u64 == state.generation,
+            "{}: holds {} metrics rows for {} generations",
+            checkpoint.display(),
+            rows.len(),
+            state.generation
+        );
         t.restore(state)?;
         // Keep the rows of the generations the checkpoint holds; later rows are recomputed.
         t.metrics = Some(
-            Metrics::resume(run_dir, t.generation)
+            Metrics::resume(run_dir, rows)
+                .map_err(|e| crate::outputs::metrics::explain_io(e, run_dir))
                 .with_context(|| format!("resuming from {}", checkpoint.display()))?,
         );
         t.run_dir = Some(run_dir.to_path_buf());
@@ -90,6 +102,7 @@ impl<E: Evaluator> Trainer<E> {
             last_best: self.last_best.clone(),
             sac: self.sac.as_ref().map(Sac::state),
             replay: self.replay.as_ref().map(Replay::state),
+            metrics_rows: self.metrics.as_ref().map_or_else(Vec::new, |m| m.lines().to_vec()),
         }
     }
 
@@ -129,10 +142,17 @@ impl<E: Evaluator> Trainer<E> {
     /// they are now (see [`Trainer::write_policies`]).
     pub fn checkpoint(&self) -> anyhow::Result<Option<PathBuf>> {
         let Some(dir) = &self.run_dir else { return Ok(None) };
-        let (_, hash) = crate::outputs::run_config(dir)?;
-        let path = crate::outputs::checkpoint::write(dir, self.generation, hash, &self.state())?;
-        self.write_policies()?;
-        Ok(Some(path))
+        let write = || -> anyhow::Result<PathBuf> {
+            let (_, hash) = crate::outputs::run_config(dir)?;
+            // The rows go to disk before the checkpoint that follows them.
+            if let Some(m) = &self.metrics {
+                m.sync()?;
+            }
+            let path = crate::outputs::checkpoint::write(dir, self.generation, hash, &self.state())?;
+            self.write_policies()?;
+            Ok(path)
+        };
+        write().map(Some).map_err(|e| crate::outputs::metrics::explain_io(e, dir))
     }
 
     /// Writes the run's policies (each an individual: trunk + mean head, `tanh(mean)` actions):

@@ -224,8 +224,8 @@ impl<E: Evaluator> Trainer<E> {
         let mut row = if self.cfg.uses_population() { self.population_generation()? } else { self.sac_generation()? };
         row.lambda = lambda;
         row.wall_time_s = self.started.elapsed().as_secs_f64();
-        if let Some(m) = self.metrics.as_mut() {
-            m.write(&row)?;
+        if let (Some(m), Some(dir)) = (self.metrics.as_mut(), &self.run_dir) {
+            m.write(&row).map_err(|e| crate::outputs::metrics::explain_io(e, dir))?;
         }
         self.generation += 1;
         Ok(row)
