@@ -160,13 +160,11 @@ impl Simd {
     /// `scripts/bench-rollout.sh` on a 2-core AVX-512 Xeon, the AVX-512 path made every task's
     /// rollout 3-5% slower: the forward is bound by loading its weights (a quarter of a megabyte
     /// for the paper's network), not by arithmetic, and 512-bit instructions lower the clock
-    /// the physics then runs at.
+    /// the physics then runs at. Only a path whose every feature this CPU reports is chosen
+    /// (AVX-512 alone, where a CPU or a VM reports it without AVX2 and FMA).
     pub fn detect() -> Simd {
-        match Simd::available()[..] {
-            [Simd::Avx512, ..] => Simd::Avx2,
-            [top, ..] => top,
-            [] => Simd::Portable,
-        }
+        let all = Simd::available();
+        if all.contains(&Simd::Avx2) { Simd::Avx2 } else { all[0] }
     }
 
     /// Every one this CPU has, widest first (for tests and benchmarks that compare the paths).
