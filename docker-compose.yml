@@ -1,6 +1,10 @@
-# AERL on one Docker host: the learner, whose own Zenoh router is the only published port, and
-# any number of stateless worker containers that connect to it over the project's network.
-# Workers may come and go; the run's results do not depend on how many there are.
+# AERL on one Docker host: the learner, whose own Zenoh router workers connect to, and any
+# number of stateless worker containers on the project's private network. Nothing is published
+# on the host: only containers on this project's network (which only the host's Docker users can
+# start) reach the router, so the learner trusts that network without credentials. To let workers
+# of other hosts in, add deploy/compose/publish.yml (a published port, worker credentials) or
+# deploy/compose/tls.yml (mutual TLS). Workers may come and go; the run's results do not depend
+# on how many there are.
 #
 # With a registry and the internet (builds the images from the sources; BuildKit, Compose v2):
 #   docker compose up --build --scale worker=4
@@ -13,10 +17,9 @@
 # A run of your own: docker compose run --rm --use-aliases learner train --preset esac ... --run-dir /runs/NAME
 # GPU learner: -f docker-compose.yml -f deploy/compose/gpu.yml; mutual TLS and access control:
 # -f docker-compose.yml -f deploy/compose/tls.yml; both together work (deploy/README.md).
-# Environment: AERL_RUNS (host directory of the runs, default ./runs), AERL_PUBLISH (host side
-# of the router port, default 7447 on every interface; e.g. 127.0.0.1:7447), AERL_TAG (image
-# tag, default latest), AERL_WORKER_SLOTS (rollouts per worker container, default 1: scale the
-# containers, not the slots), RUST_LOG.
+# Environment: AERL_RUNS (host directory of the runs, default ./runs), AERL_TAG (image tag,
+# default latest), AERL_WORKER_SLOTS (rollouts per worker container, default 1: scale the
+# containers, not the slots), RUST_LOG; with publish.yml, AERL_PUBLISH and AERL_CREDENTIALS.
 # Works with docker compose v2 and docker-compose 1.29.
 services:
   learner:
@@ -32,11 +35,11 @@ services:
       # the workers of this project on the router's port, none started inside the container.
       - AERL_LISTEN=tcp/0.0.0.0:7447
       - AERL_LOCAL_WORKERS=0
+      # The project's network: nothing outside this compose project reaches the router.
+      - AERL_TRUST_NETWORK_WITHOUT_AUTH=true
       - RUST_LOG
     volumes:
       - "${AERL_RUNS:-./runs}:/runs"
-    ports:
-      - "${AERL_PUBLISH:-7447}:7447"
     init: true
     # SIGTERM: the learner finishes the generation in flight, checkpoints and exits.
     stop_grace_period: 2m

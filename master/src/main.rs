@@ -2,7 +2,7 @@
 
 use std::process::ExitCode;
 
-use aerl_master::cmd::{Failed, eval, grid, plot, report, resume, train};
+use aerl_master::cmd::{Failed, credentials, eval, grid, plot, report, resume, train};
 use clap::{Parser, Subcommand};
 
 /// AERL: Adaptive Evolutionary Soft Actor-Critic on MuJoCo.
@@ -41,6 +41,9 @@ enum Command {
     /// SAC updates, ratio to esac) and the unbiased returns of each run's SAC actor, ES mean and
     /// best individual over fresh episodes, as Markdown on stdout and CSV files.
     Report(report::ReportArgs),
+    /// Make worker credentials for a cluster: the learner's dictionary (`aerl train --credentials`)
+    /// and one file per worker identity (`aerl-worker --credentials`).
+    Credentials(credentials::CredentialsArgs),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +56,7 @@ fn main() -> ExitCode {
         Command::Plot(args) => plot::run(args),
         Command::Grid(args) => grid::run(args),
         Command::Report(args) => report::run(args),
+        Command::Credentials(args) => credentials::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -158,3 +158,165 @@ pub fn wait_for(limit: std::time::Duration, mut cond: impl FnMut() -> bool) -> b
     }
     cond()
 }
+
+/// Small runs of the real `aerl` and `aerl-worker` binaries on loopback, for the tests of the
+/// distributed runtime and of its defences.
+pub mod runs {
+    use std::path::{Path, PathBuf};
+    use std::process::{Command, Stdio};
+    use std::time::Duration;
+
+    use super::{Process, bin, wait_for};
+
+    /// A small run's config file.
+    pub fn config(dir: &Path, preset: &str, env: &str, generations: u64, extra: &str) -> PathBuf {
+        let path = dir.join(format!("{preset}.toml"));
+        let mut keys: Vec<(String, String)> = [
+            ("preset", format!("\"{preset}\"")),
+            ("env", format!("\"{env}\"")),
+            ("seed", "7".into()),
+            ("generations", generations.to_string()),
+            ("hidden", "16".into()),
+            ("start_steps", "200".into()),
+            ("batch_size", "32".into()),
+            ("sac_updates_per_phase", "20".into()),
+            ("direction_steps", "5".into()),
+            ("checkpoint_every", "0".into()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        // `extra` overrides: "key = value" lines.
+        for line in extra.lines().filter(|l| !l.trim().is_empty()) {
+            let (k, v) = line.split_once('=').unwrap();
+            keys.retain(|(key, _)| key != k.trim());
+            keys.push((k.trim().to_string(), v.trim().to_string()));
+        }
+        let text: String = keys.iter().map(|(k, v)| format!("{k} = {v}\n")).collect();
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// `aerl train` with `cfg` into `run_dir`, with extra arguments; stderr goes to `run_dir.log`.
+    pub fn learner<S: AsRef<std::ffi::OsStr>>(cfg: &Path, run_dir: &Path, args: &[S]) -> Process {
+        let log = std::fs::File::create(run_dir.with_extension("log")).unwrap();
+        Process::spawn(
+            Command::new(bin("aerl"))
+                .arg("train")
+                .arg("--config")
+                .arg(cfg)
+                .arg("--run-dir")
+                .arg(run_dir)
+                .args(args)
+                .stdout(Stdio::null())
+                .stderr(log),
+        )
+    }
+
+    /// An `aerl-worker` connected to `port`, slowed by `sleep_us` per step, presenting
+    /// `credential` (a file of [`Remote::new`]'s), if any.
+    pub fn worker(port: u16, credential: Option<&Path>, sleep_us: u64, log: &Path) -> Process {
+        let log = std::fs::File::create(log).unwrap();
+        let mut cmd = Command::new(bin("aerl-worker"));
+        cmd.args([
+            "--connect",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--slots",
+            "1",
+            "--step-sleep-us",
+            &sleep_us.to_string(),
+        ]);
+        if let Some(c) = credential {
+            cmd.arg("--credentials").arg(c);
+        }
+        Process::spawn(cmd.stdout(Stdio::null()).stderr(log))
+    }
+
+    /// A learner on `port` that trusts the network (`--trust-network-without-auth`) and one worker
+    /// without a credential, slowed by `sleep_us` per step: for the checks behind the door.
+    pub fn trusted(cfg: &Path, run_dir: &Path, port: u16, sleep_us: u64, worker_log: &Path) -> (Process, Process) {
+        let listen = format!("tcp/127.0.0.1:{port}");
+        let learner =
+            learner(cfg, run_dir, &["--local-workers", "0", "--listen", &listen, "--trust-network-without-auth"]);
+        (learner, worker(port, None, sleep_us, worker_log))
+    }
+
+    /// A plain Zenoh client of the router on `port` (loopback), presenting `credential` if any;
+    /// it gives up after `timeout_ms`.
+    pub fn client(
+        port: u16,
+        credential: Option<&aerl_worker::credentials::Credential>,
+        timeout_ms: u64,
+    ) -> zenoh::Result<zenoh::Session> {
+        use zenoh::Wait;
+        let mut zc = zenoh::Config::default();
+        zc.insert_json5("mode", "\"client\"")?;
+        zc.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))?;
+        zc.insert_json5("connect/timeout_ms", &timeout_ms.to_string())?;
+        zc.insert_json5("scouting/multicast/enabled", "false")?;
+        if let Some(c) = credential {
+            c.present(&mut zc).map_err(|e| e.to_string())?;
+        }
+        zenoh::open(zc).wait()
+    }
+
+    /// A learner open to remote workers on loopback: its port and the credentials of its workers
+    /// (`aerl credentials`).
+    pub struct Remote {
+        pub port: u16,
+        /// The learner's dictionary.
+        pub dictionary: PathBuf,
+        /// One credential file per worker identity: `worker0`, `worker1`, ...
+        pub workers: Vec<PathBuf>,
+    }
+
+    impl Remote {
+        /// A free port and the credentials of `n` worker identities, made in `dir/credentials`.
+        pub fn new(dir: &Path, n: usize) -> Remote {
+            let creds = dir.join("credentials");
+            let out = Command::new(bin("aerl"))
+                .arg("credentials")
+                .arg(&creds)
+                .args(["--workers", &n.to_string()])
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "aerl credentials failed: {}", String::from_utf8_lossy(&out.stderr));
+            Remote {
+                port: super::free_port(),
+                dictionary: creds.join("learner.dict"),
+                workers: (0..n).map(|k| creds.join(format!("worker{k}.cred"))).collect(),
+            }
+        }
+
+        /// `aerl train`'s arguments for it: no local worker, its port, its dictionary.
+        pub fn args(&self) -> Vec<String> {
+            let listen = format!("tcp/127.0.0.1:{}", self.port);
+            let dict = self.dictionary.display().to_string();
+            ["--local-workers", "0", "--listen", &listen, "--credentials", &dict].map(String::from).to_vec()
+        }
+
+        /// A worker presenting credential `k`, slowed by `sleep_us` per step.
+        pub fn worker(&self, k: usize, sleep_us: u64, log: &Path) -> Process {
+            worker(self.port, Some(&self.workers[k]), sleep_us, log)
+        }
+    }
+
+    /// Waits for `child` (up to `limit`) and asserts it succeeded, showing its log if not.
+    pub fn finish(mut child: Process, log: &Path, limit: Duration) {
+        let done = wait_for(limit, || child.try_wait().unwrap().is_some());
+        if !done {
+            let _ = child.kill();
+        }
+        let status = child.wait().unwrap();
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        assert!(done && status.success(), "process failed ({status}):\n{}", &text[text.len().saturating_sub(4000)..]);
+    }
+
+    /// A run with `--local-workers n`, to completion.
+    pub fn run_local(dir: &Path, cfg: &Path, name: &str, n: usize) -> PathBuf {
+        let run = dir.join(name);
+        let child = learner(cfg, &run, &["--local-workers", &n.to_string()]);
+        finish(child, &run.with_extension("log"), Duration::from_secs(240));
+        run
+    }
+}

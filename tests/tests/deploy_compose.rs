@@ -11,7 +11,8 @@
 //! - `docker compose stop` checkpoints (the learner ends its generation even with the workers
 //!   gone) and the run continues;
 //! - the TLS variant trains, and a worker holding a certificate of another CA is refused, which
-//!   both sides log;
+//!   both sides log; the published variant trains with credentialed workers and refuses a host
+//!   client without a credential or with a guessed one; by default nothing is published;
 //! - a worker container limited to one CPU takes one slot by default.
 //!
 //! Each scenario is its own compose project. They need a Docker daemon and a compose tool, so
@@ -126,8 +127,6 @@ impl Project {
         let env = vec![
             ("AERL_TAG".to_string(), TAG.to_string()),
             ("AERL_RUNS".to_string(), runs.to_str().unwrap().to_string()),
-            // The router's port on loopback only, any free one.
-            ("AERL_PUBLISH".to_string(), "127.0.0.1:".to_string()),
             ("AERL_CERTS".to_string(), dir.join("certs").to_str().unwrap().to_string()),
         ];
         let tool = compose_tool().unwrap();
@@ -266,14 +265,10 @@ fn compose_up_with_three_workers_trains_like_in_process() {
     assert_eq!(p.learner_exit(Duration::from_secs(300)), 0, "{}", tail(&p.logs("learner")));
     p.assert_same_as_reference("compose up, 3 workers");
     assert!(workers_per_row(&p).iter().skip(1).all(|&w| w == 3), "workers per generation: {:?}", workers_per_row(&p));
-    // The learner's router is the only published port, on loopback.
+    // Nothing is published on the host: only the project's network reaches the router.
     let bindings = |id: &str| docker(&["inspect", "-f", "{{json .HostConfig.PortBindings}}", id]);
-    let learner: Value = serde_json::from_str(&bindings(&p.containers("learner")[0])).unwrap();
-    let ports = learner.as_object().unwrap();
-    assert_eq!(ports.keys().collect::<Vec<_>>(), ["7447/tcp"], "{learner}");
-    assert!(ports["7447/tcp"].as_array().unwrap().iter().all(|b| b["HostIp"] == "127.0.0.1"), "{learner}");
-    for w in p.containers("worker") {
-        assert!(matches!(bindings(&w).as_str(), "{}" | "null"), "a worker publishes a port: {}", bindings(&w));
+    for c in p.containers("learner").into_iter().chain(p.containers("worker")) {
+        assert!(matches!(bindings(&c).as_str(), "{}" | "null"), "a container publishes a port: {}", bindings(&c));
     }
 }
 
@@ -418,6 +413,35 @@ fn the_tls_variant_trains_and_refuses_a_worker_of_another_ca() {
         tail(&rogue)
     );
     assert!(!rogue.contains("connected to the router"), "{}", tail(&rogue));
+}
+
+/// The published variant: the router on a host port, and every worker presents a credential at
+/// the learner's door; a client on the host without one, or with a guessed one, is refused.
+#[test]
+#[ignore = "needs a Docker daemon and docker compose; scripts/test.sh runs it where a daemon answers"]
+fn the_published_variant_lets_in_only_workers_with_credentials() {
+    setup();
+    let mut p = Project::new("publish", &["deploy/compose/publish.yml"], WORKER, "");
+    let creds = p.dir.join("credentials");
+    let out = Command::new(bin("aerl")).arg("credentials").arg(&creds).args(["--workers", "1"]).output().unwrap();
+    assert!(out.status.success(), "aerl credentials: {}", String::from_utf8_lossy(&out.stderr));
+    let port = aerl_tests::free_port();
+    p.env.push(("AERL_CREDENTIALS".into(), creds.to_str().unwrap().into()));
+    p.env.push(("AERL_PUBLISH".into(), format!("127.0.0.1:{port}")));
+    p.ok(&["up", "-d", "--scale", "worker=2"]);
+    let open = |credential: Option<&Path>| {
+        let c = credential.map(|c| aerl_worker::credentials::Credential::read(c).unwrap());
+        aerl_tests::runs::client(port, c.as_ref(), 5000)
+    };
+    p.wait_rows(1, Duration::from_millis(300));
+    assert!(open(None).is_err(), "a client without a credential got in through the published port");
+    let guess = p.dir.join("guess.cred");
+    let made = aerl_worker::credentials::Credential::generate("worker0").unwrap();
+    aerl_worker::credentials::write_private(&guess, &made.line()).unwrap();
+    assert!(open(Some(&guess)).is_err(), "a guessed password got in");
+    assert!(open(Some(&creds.join("worker0.cred"))).is_ok(), "the workers' own credential was refused");
+    assert_eq!(p.learner_exit(Duration::from_secs(300)), 0, "{}", tail(&p.logs("learner")));
+    p.assert_same_as_reference("published, with credentials");
 }
 
 #[test]

@@ -6,98 +6,18 @@
 //! - a worker SIGKILLed mid-generation, a time with no worker at all, and workers joining
 //!   mid-run leave the results identical to an undisturbed run's;
 //! - bad messages injected from another Zenoh client change nothing and are counted.
+//!
+//! The attacks of hostile workers (well-formed but wrong answers, tasks never answered, floods)
+//! are `hostile_clients.rs`'s.
 
 use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use aerl_proto::messages::{self, Outcome, TaskResult, TaskSpec, Transitions};
-use aerl_tests::{Process, algorithm_rows, assets, bin, free_port, metrics, scratch, signal, wait_for};
+use aerl_tests::runs::{Remote, client, config, finish, learner, run_local, trusted};
+use aerl_tests::{algorithm_rows, assets, free_port, metrics, scratch, signal, wait_for};
 use zenoh::Wait;
-
-/// A small run's config file.
-fn config(dir: &Path, preset: &str, env: &str, generations: u64, extra: &str) -> PathBuf {
-    let path = dir.join(format!("{preset}.toml"));
-    let mut keys: Vec<(String, String)> = [
-        ("preset", format!("\"{preset}\"")),
-        ("env", format!("\"{env}\"")),
-        ("seed", "7".into()),
-        ("generations", generations.to_string()),
-        ("hidden", "16".into()),
-        ("start_steps", "200".into()),
-        ("batch_size", "32".into()),
-        ("sac_updates_per_phase", "20".into()),
-        ("direction_steps", "5".into()),
-        ("checkpoint_every", "0".into()),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_string(), v))
-    .collect();
-    // `extra` overrides: "key = value" lines.
-    for line in extra.lines().filter(|l| !l.trim().is_empty()) {
-        let (k, v) = line.split_once('=').unwrap();
-        keys.retain(|(key, _)| key != k.trim());
-        keys.push((k.trim().to_string(), v.trim().to_string()));
-    }
-    let text: String = keys.iter().map(|(k, v)| format!("{k} = {v}\n")).collect();
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
-/// `aerl train` with `cfg` into `run_dir`, with extra arguments; stderr goes to `run_dir.log`.
-fn learner(cfg: &Path, run_dir: &Path, args: &[&str]) -> Process {
-    let log = std::fs::File::create(run_dir.with_extension("log")).unwrap();
-    Process::spawn(
-        Command::new(bin("aerl"))
-            .arg("train")
-            .arg("--config")
-            .arg(cfg)
-            .arg("--run-dir")
-            .arg(run_dir)
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(log),
-    )
-}
-
-/// An `aerl-worker` connected to `port`, slowed by `sleep_us` per step.
-fn worker(port: u16, sleep_us: u64, log: &Path) -> Process {
-    let log = std::fs::File::create(log).unwrap();
-    Process::spawn(
-        Command::new(bin("aerl-worker"))
-            .args([
-                "--connect",
-                &format!("tcp/127.0.0.1:{port}"),
-                "--slots",
-                "1",
-                "--step-sleep-us",
-                &sleep_us.to_string(),
-            ])
-            .stdout(Stdio::null())
-            .stderr(log),
-    )
-}
-
-/// Waits for `child` (up to `limit`) and asserts it succeeded, showing its log if not.
-fn finish(mut child: Process, log: &Path, limit: Duration) {
-    let done = wait_for(limit, || child.try_wait().unwrap().is_some());
-    if !done {
-        let _ = child.kill();
-    }
-    let status = child.wait().unwrap();
-    let text = std::fs::read_to_string(log).unwrap_or_default();
-    assert!(done && status.success(), "process failed ({status}):\n{}", &text[text.len().saturating_sub(4000)..]);
-}
-
-/// A run with `--local-workers n`, to completion.
-fn run_local(dir: &Path, cfg: &Path, name: &str, n: usize) -> PathBuf {
-    let run = dir.join(name);
-    let child = learner(cfg, &run, &["--local-workers", &n.to_string()]);
-    finish(child, &run.with_extension("log"), Duration::from_secs(240));
-    run
-}
 
 #[test]
 fn learner_and_one_worker_train_aesac_and_improve() {
@@ -164,11 +84,11 @@ fn killed_and_joining_workers_and_no_workers_leave_the_run_unchanged() {
     let cfg = config(&dir, "aesac", "Hopper-v5", 8, "");
     let reference = run_local(&dir, &cfg, "undisturbed", 1);
 
-    let port = free_port();
+    let remote = Remote::new(&dir, 3);
     let run = dir.join("disturbed");
     let log = run.with_extension("log");
-    let child = learner(&cfg, &run, &["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}")]);
-    let mut a = worker(port, 3000, &dir.join("a.log"));
+    let child = learner(&cfg, &run, &remote.args());
+    let mut a = remote.worker(0, 3000, &dir.join("a.log"));
     assert!(wait_for(Duration::from_secs(60), || metrics(&run).len() >= 2), "no progress with worker a");
     // SIGKILL mid-generation: its task is lost and must be re-issued.
     signal(a.id(), libc::SIGKILL);
@@ -183,9 +103,9 @@ fn killed_and_joining_workers_and_no_workers_leave_the_run_unchanged() {
     assert!(said.contains("worker left"), "the learner did not notice the killed worker:\n{said}");
     assert!(said.contains("no workers: waiting"), "the learner did not say it waits for workers:\n{said}");
     // Workers join mid-run: one now, another a generation later.
-    let mut b = worker(port, 200, &dir.join("b.log"));
+    let mut b = remote.worker(1, 200, &dir.join("b.log"));
     assert!(wait_for(Duration::from_secs(60), || metrics(&run).len() > stalled), "no progress after worker b joined");
-    let mut c = worker(port, 200, &dir.join("c.log"));
+    let mut c = remote.worker(2, 200, &dir.join("c.log"));
     finish(child, &log, Duration::from_secs(240));
     for w in [&mut b, &mut c] {
         signal(w.id(), libc::SIGTERM);
@@ -210,19 +130,15 @@ fn bad_messages_from_another_client_change_nothing() {
     let cfg = config(&dir, "aesac", "Hopper-v5", 6, "");
     let reference = run_local(&dir, &cfg, "clean", 1);
 
+    // On a network trusted without credentials, so that the intruder gets in: the checks behind
+    // the door are what is tested here (the door is `hostile_clients.rs`'s).
     let port = free_port();
     let run = dir.join("attacked");
     let log = run.with_extension("log");
-    let mut child = learner(&cfg, &run, &["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}")]);
-    let mut w = worker(port, 2000, &dir.join("worker.log"));
+    let (mut child, mut w) = trusted(&cfg, &run, port, 2000, &dir.join("worker.log"));
 
     // The intruder: a plain Zenoh client on the learner's router that watches the tasks.
-    let mut zc = zenoh::Config::default();
-    zc.insert_json5("mode", "\"client\"").unwrap();
-    zc.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]")).unwrap();
-    zc.insert_json5("connect/timeout_ms", "10000").unwrap();
-    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    let z = zenoh::open(zc).wait().unwrap();
+    let z = client(port, None, 10_000).unwrap();
     let seen: Seen = Arc::default();
     let s = seen.clone();
     let _tasks = z
@@ -279,23 +195,14 @@ fn bad_messages_from_another_client_change_nothing() {
         if rounds % 20 == 1 {
             put(&result_key, vec![0u8; messages::MAX_RESULT_BYTES + 1]);
         }
-        // NaN and inf for tasks in flight, from the very worker that runs them.
+        // Results under a name no task went to (invalid answers from the worker a task runs on
+        // are `hostile_clients.rs`'s liar).
         for (_, _, spec) in tasks.iter().rev().take(3) {
             if !attacked.insert(spec.id) {
                 continue;
             }
-            let (o, a) = (spec.layout.obs_dim, spec.layout.act_dim);
-            let t = spec.record.then(|| Transitions {
-                obs_dim: o,
-                act_dim: a,
-                obs: vec![0.0; 10 * o],
-                act: vec![0.0; 10 * a],
-                reward: vec![f32::INFINITY; 10],
-                next_obs: vec![0.0; 10 * o],
-                terminated: vec![false; 10],
-            });
-            let fitness = if spec.record { 5.0 } else { f64::NAN };
-            put(&result_key, messages::encode(&run_id, &done(spec.id, fitness, t)).unwrap());
+            let forged = TaskResult { worker: "intruder".into(), ..done(spec.id, 1e9, None) };
+            put(&format!("aerl/{run_id}/result/intruder"), messages::encode(&run_id, &forged).unwrap());
         }
     }
     finish(child, &log, Duration::from_secs(240));
@@ -303,14 +210,9 @@ fn bad_messages_from_another_client_change_nothing() {
     let _ = w.wait();
     assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "injected messages changed the run");
     let last = metrics(&run).pop().unwrap();
-    for counter in [
-        "rejected_malformed",
-        "rejected_oversized",
-        "rejected_version",
-        "rejected_run",
-        "rejected_unknown_task",
-        "rejected_invalid",
-    ] {
+    for counter in
+        ["rejected_malformed", "rejected_oversized", "rejected_version", "rejected_run", "rejected_unknown_task"]
+    {
         assert!(last[counter].as_u64().unwrap() >= 1, "{counter} was never counted: {last:?}");
     }
     assert!(last["duplicates"].as_u64().unwrap() >= 1, "a result for a finished task was not ignored as such");
@@ -333,12 +235,12 @@ fn a_stalled_worker_times_out_and_its_task_is_reissued() {
     let dir = scratch("stall");
     let cfg = config(&dir, "es", "Hopper-v5", 6, "task_timeout_s = 2.0\n");
     let reference = run_local(&dir, &cfg, "undisturbed", 1);
-    let port = free_port();
+    let remote = Remote::new(&dir, 2);
     let run = dir.join("stalled");
     let log = run.with_extension("log");
-    let child = learner(&cfg, &run, &["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}")]);
-    let mut a = worker(port, 3000, &dir.join("a.log"));
-    let mut b = worker(port, 3000, &dir.join("b.log"));
+    let child = learner(&cfg, &run, &remote.args());
+    let mut a = remote.worker(0, 3000, &dir.join("a.log"));
+    let mut b = remote.worker(1, 3000, &dir.join("b.log"));
     assert!(wait_for(Duration::from_secs(60), || !metrics(&run).is_empty()), "no progress");
     // SIGSTOP: the worker keeps its connection and its token, and answers nothing.
     signal(a.id(), libc::SIGSTOP);

@@ -6,23 +6,16 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use aerl_tests::runs::{Remote, worker};
 use aerl_tests::{Process, bin, free_port, scratch, signal, wait_for};
 
-fn worker(port: u16, log: &Path) -> Process {
-    Process::spawn(
-        Command::new(bin("aerl-worker"))
-            .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--slots", "1"])
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(log).unwrap()),
-    )
-}
-
-/// A learner on `port` with no local worker, running long enough for the test.
-fn learner(dir: &Path, port: u16, name: &str) -> Process {
+/// A learner open to `remote`'s workers, running long enough for the test.
+fn learner(dir: &Path, remote: &Remote, name: &str) -> Process {
     Process::spawn(
         Command::new(bin("aerl"))
             .args(["train", "--preset", "es", "--env", "Swimmer-v5", "--generations", "100000", "--set", "hidden=8"])
-            .args(["--local-workers", "0", "--listen", &format!("tcp/127.0.0.1:{port}"), "--run-dir"])
+            .args(remote.args())
+            .arg("--run-dir")
             .arg(dir.join(name))
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(dir.join(format!("{name}.log"))).unwrap()),
@@ -37,7 +30,7 @@ fn log(path: &Path) -> String {
 fn a_worker_waits_for_its_router_and_still_stops_on_sigterm() {
     let dir = scratch("fleet-wait");
     let path = dir.join("worker.log");
-    let mut w = worker(free_port(), &path);
+    let mut w = worker(free_port(), None, 0, &path);
     assert!(
         wait_for(Duration::from_secs(15), || log(&path).contains("no answer from the router after")),
         "the worker did not say it is waiting:\n{}",
@@ -55,10 +48,10 @@ fn a_worker_waits_for_its_router_and_still_stops_on_sigterm() {
 #[test]
 fn a_worker_logs_when_it_connects_loses_and_regains_its_router() {
     let dir = scratch("fleet-link");
-    let port = free_port();
+    let remote = Remote::new(&dir, 1);
     let path = dir.join("worker.log");
-    let mut w = worker(port, &path);
-    let mut first = learner(&dir, port, "first");
+    let mut w = remote.worker(0, 0, &path);
+    let mut first = learner(&dir, &remote, "first");
     assert!(wait_for(Duration::from_secs(30), || log(&path).contains("connected to the router")), "{}", log(&path));
     signal(first.id(), libc::SIGKILL);
     first.wait().unwrap();
@@ -67,7 +60,7 @@ fn a_worker_logs_when_it_connects_loses_and_regains_its_router() {
         "the worker did not notice:\n{}",
         log(&path)
     );
-    let mut second = learner(&dir, port, "second");
+    let mut second = learner(&dir, &remote, "second");
     assert!(
         wait_for(Duration::from_secs(40), || log(&path).contains("reconnected to the router")),
         "the worker did not say it is back:\n{}",

@@ -4,6 +4,7 @@
 //! Nothing here links libtorch: a worker is MuJoCo plus a few matrix-vector products.
 
 pub mod cpus;
+pub mod credentials;
 pub mod env;
 pub mod envs;
 pub mod mujoco_log;

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+use aerl_worker::credentials::Credential;
 use aerl_worker::serve::{Options, serve};
 use aerl_worker::session::{Role, config};
 use clap::Parser;
@@ -26,6 +27,10 @@ struct Args {
     /// Zenoh config file (clusters: TLS and access control, see deploy/); --connect overrides its endpoints.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
+    /// This worker's credential, one `user:password` line (made by `aerl credentials`; the learner
+    /// holds it in its --credentials dictionary). Its user name is the worker's identity.
+    #[arg(long, value_name = "FILE", env = "AERL_CREDENTIALS")]
+    credentials: Option<PathBuf>,
     /// Rollouts run at once, one thread each (default: the CPUs this process may use: its
     /// affinity mask capped by its cgroup's CPU quota, e.g. a container's --cpus).
     #[arg(long)]
@@ -56,12 +61,23 @@ fn options(args: Args) -> anyhow::Result<Options> {
     anyhow::ensure!(assets.is_dir(), "asset directory {} does not exist", assets.display());
     let slots = args.slots.unwrap_or_else(aerl_worker::cpus::usable);
     anyhow::ensure!((1..=1024).contains(&slots), "--slots must be in 1..=1024, got {slots}");
-    let zenoh = config(args.zenoh_config.as_deref(), Role::Client, &args.connect, &[])?;
+    let mut zenoh = config(args.zenoh_config.as_deref(), Role::Client, &args.connect, &[])?;
+    let credential = args.credentials.as_deref().map(Credential::read).transpose()?;
+    if let Some(c) = &credential {
+        c.present(&mut zenoh)?;
+    }
     let router = match (&args.connect[..], &args.zenoh_config) {
         ([], Some(file)) => format!("the endpoints of {}", file.display()),
         (endpoints, _) => endpoints.join(", "),
     };
-    Ok(Options { zenoh, router, slots, assets, step_sleep: Duration::from_micros(args.step_sleep_us) })
+    Ok(Options {
+        zenoh,
+        router,
+        slots,
+        assets,
+        step_sleep: Duration::from_micros(args.step_sleep_us),
+        user: credential.map(|c| c.user),
+    })
 }
 
 fn main() -> ExitCode {

@@ -9,7 +9,8 @@
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::str::FromStr;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, TrySendError, channel, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -39,6 +40,8 @@ pub struct Options {
     pub assets: PathBuf,
     /// Benchmarks only: sleep this long per environment step, to stand in for a slow simulator.
     pub step_sleep: Duration,
+    /// The user of the credential the Zenoh config presents (its ids are made from it), if any.
+    pub user: Option<String>,
 }
 
 /// Blobs and built bases kept per worker: a generation adds its mean, its actor and its
@@ -46,11 +49,17 @@ pub struct Options {
 const CACHE_BLOBS: usize = 32;
 /// How long a blob fetch may take before the task is refused (and re-issued by the learner).
 const FETCH_TIMEOUT: Duration = Duration::from_secs(30);
+/// Task messages waiting for a slot at most, per slot: a learner sends a worker no more tasks
+/// than its slots, so only a flood fills it (what it drops times out and goes out again).
+const INBOX_PER_SLOT: usize = 16;
 
 /// Runs a worker until SIGINT/SIGTERM.
 pub fn serve(opts: Options) -> anyhow::Result<()> {
     anyhow::ensure!(opts.slots >= 1, "a worker needs at least one slot");
-    let id = crate::session::fresh_id('w');
+    let id = match &opts.user {
+        Some(user) => crate::credentials::worker_id(user),
+        None => crate::session::fresh_id('w'),
+    };
     info!(worker = %id, router = %opts.router, slots = opts.slots, "connecting; waiting until the learner's router answers");
     let Some(session) = connect(opts.zenoh, &opts.router)? else {
         info!(worker = %id, "stopped before the router answered");
@@ -58,12 +67,25 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
     };
     let mut link = RouterLink::new(&session);
     info!(worker = %id, router = %opts.router, "connected to the router");
-    let (tx, rx) = channel::<(String, Vec<u8>)>();
-    let tx = Mutex::new(tx);
+    let (tx, rx) = sync_channel::<(String, Vec<u8>)>(INBOX_PER_SLOT * opts.slots);
+    let dropped = AtomicU64::new(0);
     let subscriber = session
         .declare_subscriber(keys::tasks_of(&id))
         .callback(move |s| {
-            let _ = tx.lock().unwrap().send((s.key_expr().as_str().to_string(), s.payload().to_bytes().into_owned()));
+            // The size is checked before anything is copied, and the inbox is bounded.
+            let len = s.payload().len();
+            let why = if len > messages::MAX_TASK_BYTES {
+                "oversized"
+            } else {
+                match tx.try_send((s.key_expr().as_str().to_string(), s.payload().to_bytes().into_owned())) {
+                    Ok(()) | Err(TrySendError::Disconnected(_)) => return,
+                    Err(TrySendError::Full(_)) => "the inbox is full",
+                }
+            };
+            let n = dropped.fetch_add(1, Ordering::Relaxed) + 1;
+            if n.is_power_of_two() {
+                warn!(key = s.key_expr().as_str(), len, dropped = n, "dropping a task message: {why}");
+            }
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot subscribe to tasks: {e}"))?;
@@ -134,7 +156,7 @@ fn connect(config: zenoh::Config, router: &str) -> anyhow::Result<Option<Session
             warn!(
                 router,
                 "no answer from the router after {:.0} s; still trying (is the learner up, is the endpoint right, and, with TLS, \
-                 are this worker's certificates of the cluster's CA?)",
+                 are this worker's certificates of the cluster's CA, or its --credentials in the learner's dictionary?)",
                 started.elapsed().as_secs_f64()
             );
         }

@@ -1,16 +1,34 @@
 //! The Zenoh configuration both processes build the same way: a config file when one is given
 //! (clusters: TLS, access control; see `deploy/`), otherwise a plain TCP one; multicast
-//! scouting is always off, so a session only ever talks to the endpoints it is told.
+//! scouting is always off, so a session only ever talks to the endpoints it is told, and Zenoh
+//! reassembles no message larger than the protocol's own limit for what this process receives.
 
 use std::path::Path;
 
 /// Zenoh's role for this process.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Role {
-    /// The learner's own session: the router workers connect to.
+    /// The learner's own session: the router workers connect to (a config file may make it a
+    /// client of a `zenohd` router instead).
     Router,
-    /// A worker, or a learner behind a `zenohd` router.
+    /// A worker.
     Client,
+}
+
+/// Room for Zenoh's own framing and the key above a message's payload.
+const FRAMING_HEADROOM: usize = 64 << 10;
+
+impl Role {
+    /// The largest message this process may receive: a learner results, a worker blobs (its tasks
+    /// are smaller). Zenoh drops a larger one before it is reassembled (its default is 1 GiB).
+    pub fn max_message_bytes(self) -> usize {
+        use aerl_proto::messages::{MAX_BLOB_BYTES, MAX_RESULT_BYTES};
+        FRAMING_HEADROOM
+            + match self {
+                Role::Router => MAX_RESULT_BYTES,
+                Role::Client => MAX_BLOB_BYTES,
+            }
+    }
 }
 
 /// A Zenoh config: `file` if given (its mode and endpoints kept unless `connect`/`listen` are
@@ -40,6 +58,8 @@ pub fn config(file: Option<&Path>, role: Role, connect: &[String], listen: &[Str
         }
     };
     c.insert_json5("scouting/multicast/enabled", "false").map_err(|e| err("scouting/multicast/enabled", e))?;
+    c.insert_json5("transport/link/rx/max_message_size", &role.max_message_bytes().to_string())
+        .map_err(|e| err("transport/link/rx/max_message_size", e))?;
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
     if !connect.is_empty() {
         c.insert_json5("connect/endpoints", &list(connect))

@@ -1,6 +1,7 @@
 //! The `aerl` subcommands, one module each, and what they share: where rollouts run
 //! ([`WorkerArgs`], [`start_session`]), settings in order ([`resolve_settings`]), progress lines.
 
+pub mod credentials;
 pub mod eval;
 pub mod grid;
 pub mod plot;
@@ -16,6 +17,7 @@ use anyhow::Context;
 use crate::config::Config;
 use crate::outputs::metrics::Row;
 use crate::runtime::cluster::{self, Cluster};
+use crate::runtime::door::{self, Door};
 use crate::runtime::local_workers::{self, LocalWorkers};
 
 /// Where rollouts run: local worker processes, remote workers, or both. Each may also come from
@@ -31,9 +33,19 @@ pub struct WorkerArgs {
     /// (repeatable, or comma-separated).
     #[arg(long, value_name = "ENDPOINT", env = "AERL_LISTEN", value_delimiter = ',')]
     pub listen: Vec<String>,
-    /// Zenoh config of the learner's session (clusters: TLS and access control, see deploy/).
+    /// Zenoh config of the learner's session (clusters: TLS and access control, see deploy/); it
+    /// then decides who gets in.
     #[arg(long, value_name = "FILE", env = "AERL_ZENOH_CONFIG")]
     pub zenoh_config: Option<PathBuf>,
+    /// The remote workers' credentials the learner's router lets in: the dictionary that `aerl
+    /// credentials` makes (each worker presents its own file). Local workers get credentials of
+    /// their own, made per run; without this no other client gets in.
+    #[arg(long, value_name = "FILE", env = "AERL_LEARNER_CREDENTIALS")]
+    pub credentials: Option<PathBuf>,
+    /// Let every client that reaches --listen in, with no credential: any of them can then answer
+    /// tasks, and so change the run. Only for a network on which every host is yours.
+    #[arg(long, env = "AERL_TRUST_NETWORK_WITHOUT_AUTH")]
+    pub trust_network_without_auth: bool,
     /// Benchmarks only: local workers sleep this many microseconds per environment step.
     #[arg(long, default_value_t = 0, value_name = "US", hide = true)]
     pub worker_step_sleep_us: u64,
@@ -147,6 +159,38 @@ pub fn finish(done: bool, run_dir: &std::path::Path) {
     }
 }
 
+/// Who may get into the learner's router, refused before anything starts where it makes no sense:
+/// `true` where clients need worker credentials (the learner's own router, unless the network is
+/// trusted), `false` where a Zenoh config file decides or the network is trusted.
+pub fn check_door(w: &WorkerArgs) -> anyhow::Result<bool> {
+    let zenoh_config = w.zenoh_config.as_deref().filter(|p| !p.as_os_str().is_empty());
+    let guarded = zenoh_config.is_none() && !w.trust_network_without_auth;
+    if let Some(dict) = &w.credentials {
+        anyhow::ensure!(
+            guarded,
+            "--credentials {} cannot go with {}: drop one",
+            dict.display(),
+            if zenoh_config.is_some() {
+                "--zenoh-config (its access control decides who gets in)"
+            } else {
+                "--trust-network-without-auth"
+            }
+        );
+    }
+    if guarded
+        && w.credentials.is_none()
+        && let Some(open) = w.listen.iter().find(|l| !l.is_empty() && !door::is_loopback(l))
+    {
+        anyhow::bail!(
+            "--listen {open} opens the learner to other hosts, and no worker credentials were given: make them with \
+             `aerl credentials DIR --workers N`, then pass --credentials DIR/learner.dict here and --credentials \
+             DIR/workerK.cred to each aerl-worker (or, only where every host that reaches {open} is yours, \
+             --trust-network-without-auth)"
+        );
+    }
+    Ok(guarded)
+}
+
 /// The learner's Zenoh session and, unless told otherwise, local workers connected to it
 /// (their logs in `log_dir`). Declare the workers after whatever uses the session, so that they
 /// stop first.
@@ -164,12 +208,26 @@ pub fn start_session(
         local > 0 || remote,
         "--local-workers 0 leaves no way for a worker to join: add --listen ENDPOINT or --zenoh-config FILE"
     );
+    let guarded = check_door(w)?;
     let mut listen = given;
     if zenoh_config.is_none() {
         // Loopback for the local workers, any free port.
         listen.push("tcp/127.0.0.1:0".into());
     }
-    let session = cluster::open(session::config(zenoh_config, Role::Router, &[], &listen)?)?;
+    let mut config = session::config(zenoh_config, Role::Router, &[], &listen)?;
+    let door = if guarded { Some(Door::new(local, w.credentials.as_deref())?) } else { None };
+    if let Some(d) = &door {
+        d.guard(&mut config)?;
+    } else if zenoh_config.is_none() {
+        tracing::warn!(
+            "--trust-network-without-auth: any client that reaches {} can join and answer tasks",
+            listen.join(", ")
+        );
+    }
+    let session = cluster::open(config)?;
+    if let Some(d) = &door {
+        d.opened();
+    }
     let locators = cluster::locators(&session);
     if remote {
         eprintln!("aerl: workers may connect to {}", locators.join(", "));
@@ -186,7 +244,7 @@ pub fn start_session(
     if w.worker_step_sleep_us > 0 {
         extra.extend(["--step-sleep-us".to_string(), w.worker_step_sleep_us.to_string()]);
     }
-    let workers = LocalWorkers::spawn(local, &endpoint, assets, log_dir, &extra)?;
+    let workers = LocalWorkers::spawn(local, &endpoint, assets, log_dir, &extra, door)?;
     eprintln!("aerl: {local} local worker(s) on {endpoint} (logs in {})", log_dir.display());
     Ok((session, Some(workers)))
 }

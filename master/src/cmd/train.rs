@@ -67,6 +67,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let device = crate::learner::prepare(&cfg.device)?;
     // From here a SIGTERM stops the run at its next generation's end, after a checkpoint.
     aerl_worker::signals::install()?;
+    super::check_door(&args.workers)?;
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
     let (session, _workers) = start_session(&args.workers, &assets, &run_dir.join("workers"))?;
     let evaluator = evaluator(&session, &cfg, &assets)?;

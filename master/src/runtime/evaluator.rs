@@ -103,13 +103,16 @@ pub struct WireCounters {
     /// slots x wall time).
     pub worker_busy_s: f64,
     /// Messages rejected: malformed, oversized, another protocol version, another run, an
-    /// unknown task, invalid content (NaN/inf, wrong shapes).
+    /// unknown task (never issued, or a refusal from a worker not running it), invalid content
+    /// (NaN/inf, wrong shapes).
     pub rejected_malformed: u64,
     pub rejected_oversized: u64,
     pub rejected_version: u64,
     pub rejected_run: u64,
     pub rejected_unknown_task: u64,
     pub rejected_invalid: u64,
+    /// Results dropped unread because the learner's inbox was full (a flood).
+    pub dropped_inbox: u64,
 }
 
 /// Runs batches of rollouts.

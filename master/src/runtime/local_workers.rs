@@ -9,6 +9,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
+use crate::runtime::door::Door;
+
 /// The `aerl-worker` binary: `$AERL_WORKER_BIN`, or the one next to this executable.
 pub fn worker_binary() -> anyhow::Result<PathBuf> {
     if let Some(p) = std::env::var_os("AERL_WORKER_BIN") {
@@ -32,21 +34,29 @@ pub fn fitting() -> usize {
 /// Worker processes owned by the learner.
 pub struct LocalWorkers {
     children: Vec<Child>,
+    /// Their credentials, kept on disk while they run (dropped after them).
+    _door: Option<Door>,
 }
 
 impl LocalWorkers {
     /// Starts `n` workers of one slot each, connected to `endpoint`, logging to
-    /// `log_dir/worker-K.log`.
+    /// `log_dir/worker-K.log`; worker K presents `door`'s K-th local credential, if there is a door.
     pub fn spawn(
         n: usize,
         endpoint: &str,
         assets: &Path,
         log_dir: &Path,
         extra_args: &[String],
+        door: Option<Door>,
     ) -> anyhow::Result<Self> {
         let bin = worker_binary()?;
         std::fs::create_dir_all(log_dir).with_context(|| format!("cannot create {}", log_dir.display()))?;
-        let mut workers = LocalWorkers { children: Vec::with_capacity(n) };
+        let credentials: Vec<PathBuf> = door.as_ref().map_or_else(Vec::new, |d| d.local.clone());
+        anyhow::ensure!(
+            door.is_none() || credentials.len() == n,
+            "the door holds no credential for every local worker"
+        );
+        let mut workers = LocalWorkers { children: Vec::with_capacity(n), _door: door };
         for k in 0..n {
             let log_path = log_dir.join(format!("worker-{k}.log"));
             let log = File::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
@@ -54,6 +64,7 @@ impl LocalWorkers {
             cmd.args(["--connect", endpoint, "--slots", "1", "--assets"])
                 .arg(assets)
                 .args(extra_args)
+                .args(credentials.get(k).map(|c| ["--credentials".as_ref(), c.as_os_str()]).into_iter().flatten())
                 .stdin(Stdio::null())
                 .stdout(log.try_clone()?)
                 .stderr(log);

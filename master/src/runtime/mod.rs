@@ -3,5 +3,6 @@
 //! start on its own machine ([`local_workers`], the embedded default).
 
 pub mod cluster;
+pub mod door;
 pub mod evaluator;
 pub mod local_workers;

@@ -1,6 +1,13 @@
 //! The dispatcher thread of the Zenoh evaluator: it hands tasks to free worker slots, follows
 //! the worker set (liveliness), re-issues a task whose worker vanished, timed out or refused it,
 //! checks every result and counts each once, and delivers a batch when its last result is in.
+//!
+//! No single client can stall or kill a run through it: a refusal or an invalid answer counts
+//! only from the worker the task is running on, once per dispatch, and a batch fails only when
+//! [`MAX_TRIES`] distinct workers refused one of its tasks; a task that timed out goes to another
+//! worker where one has a free slot; a worker that keeps refusing, answering invalid results or
+//! timing out is set aside, with a log line that says why; a second token for a known worker
+//! keeps its running tasks and never raises its slots.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet, VecDeque};
 use std::sync::Arc;
@@ -19,16 +26,32 @@ use zenoh::{Session, Wait};
 
 use crate::runtime::evaluator::WireCounters;
 
-use super::{Event, MAX_REFUSALS_IN_ROW, MAX_TRIES, Shared};
+use super::{Event, MAX_STRIKES_IN_ROW, MAX_TIMEOUTS_IN_ROW, MAX_TRIES, Shared};
 
 /// A worker the dispatcher may hand tasks to.
 struct Worker {
-    slots: usize,
+    /// Its live liveliness tokens, each with the slots it claims. A worker normally has one; a
+    /// second one (a restart racing its old session, or a client copying the name) adds nothing.
+    tokens: BTreeMap<String, usize>,
     /// Tasks it runs now, with their deadlines.
     running: BTreeMap<u64, Instant>,
-    refusals_in_row: u32,
-    /// Set after too many refusals: kept out of dispatch until it rejoins.
-    excluded: bool,
+    /// Refusals and invalid answers in a row (a result resets it).
+    strikes_in_row: u32,
+    /// Tasks in a row whose deadline passed while it ran them (a result resets it).
+    timeouts_in_row: u32,
+    /// Why it is set aside (kept out of dispatch until it rejoins), if it is.
+    excluded: Option<String>,
+}
+
+impl Worker {
+    /// Rollout slots: the fewest any of its tokens claims, so that a copied token never raises them.
+    fn slots(&self) -> usize {
+        self.tokens.values().copied().min().unwrap_or(0)
+    }
+
+    fn free(&self) -> usize {
+        self.slots().saturating_sub(self.running.len())
+    }
 }
 
 /// A task not yet answered.
@@ -40,7 +63,10 @@ struct Pending {
     /// Workers it was sent to (a result from anyone else is not accepted).
     sent_to: BTreeSet<String>,
     queued: bool,
-    tries: u32,
+    /// Distinct workers that refused it or answered it with an invalid result.
+    refused_by: BTreeSet<String>,
+    /// Workers on which its deadline passed: it goes elsewhere while another worker has a free slot.
+    timed_out_on: BTreeSet<String>,
 }
 
 /// A batch being collected.
@@ -100,7 +126,10 @@ impl Dispatcher {
             match events.recv_timeout(wait) {
                 Ok(Event::Stop) | Err(RecvTimeoutError::Disconnected) => return,
                 Ok(Event::Liveliness(kind, key)) => self.on_liveliness(kind, &key),
-                Ok(Event::Result(key, bytes)) => self.on_result(&key, &bytes),
+                Ok(Event::Result(key, bytes, cost)) => {
+                    self.shared.inbox_bytes.fetch_sub(cost, std::sync::atomic::Ordering::AcqRel);
+                    self.on_result(&key, &bytes)
+                }
                 Ok(Event::Submit { batch, specs, done }) => self.on_submit(batch, specs, done),
                 Ok(Event::Cancel(batch)) => self.on_cancel(batch),
                 Err(RecvTimeoutError::Timeout) => {}
@@ -115,7 +144,18 @@ impl Dispatcher {
     }
 
     fn update_slots(&self) {
-        *self.shared.slots.lock().unwrap() = self.workers.values().filter(|w| !w.excluded).map(|w| w.slots).sum();
+        *self.shared.slots.lock().unwrap() =
+            self.workers.values().filter(|w| w.excluded.is_none()).map(Worker::slots).sum();
+    }
+
+    /// Sets `worker` aside for `why` (once), until it rejoins.
+    fn set_aside(&mut self, worker: &str, why: String) {
+        let Some(w) = self.workers.get_mut(worker) else { return };
+        if w.excluded.is_none() {
+            warn!(%worker, "no longer using this worker: {why}; it is used again once it restarts");
+            w.excluded = Some(why);
+            self.update_slots();
+        }
     }
 
     fn on_liveliness(&mut self, kind: SampleKind, key: &str) {
@@ -139,17 +179,30 @@ impl Dispatcher {
                     }
                     return;
                 }
-                self.workers.insert(
-                    ad.worker.clone(),
-                    Worker { slots: ad.slots, running: BTreeMap::new(), refusals_in_row: 0, excluded: false },
-                );
+                if let Some(w) = self.workers.get_mut(&ad.worker) {
+                    // A second token of a known worker keeps its tasks and never adds slots.
+                    w.tokens.insert(key.to_string(), ad.slots);
+                    debug!(worker = %ad.worker, tokens = w.tokens.len(), "another token of a known worker");
+                    self.update_slots();
+                    return;
+                }
+                let tokens = BTreeMap::from([(key.to_string(), ad.slots)]);
+                let w =
+                    Worker { tokens, running: BTreeMap::new(), strikes_in_row: 0, timeouts_in_row: 0, excluded: None };
+                self.workers.insert(ad.worker.clone(), w);
                 self.update_slots();
                 info!(worker = %ad.worker, slots = ad.slots, workers = self.workers.len(), "worker joined");
                 self.said_waiting = false;
                 self.idle_since = None;
             }
             SampleKind::Delete => {
-                let Some(w) = self.workers.remove(&ad.worker) else { return };
+                let Some(w) = self.workers.get_mut(&ad.worker) else { return };
+                w.tokens.remove(key);
+                if !w.tokens.is_empty() {
+                    self.update_slots();
+                    return;
+                }
+                let w = self.workers.remove(&ad.worker).expect("looked up above");
                 self.update_slots();
                 let lost: Vec<u64> = w.running.keys().copied().collect();
                 let mut reissued = 0;
@@ -198,7 +251,16 @@ impl Dispatcher {
             self.queue.push_back(spec.id);
             self.tasks.insert(
                 spec.id,
-                Pending { spec, bytes, batch, index, sent_to: BTreeSet::new(), queued: true, tries: 0 },
+                Pending {
+                    spec,
+                    bytes,
+                    batch,
+                    index,
+                    sent_to: BTreeSet::new(),
+                    queued: true,
+                    refused_by: BTreeSet::new(),
+                    timed_out_on: BTreeSet::new(),
+                },
             );
         }
         self.batches.insert(batch, BatchState { results: vec![None; n], left: n, done });
@@ -252,33 +314,34 @@ impl Dispatcher {
             warn!(task = id, %worker, "rejected a result for task {id} from a worker it was never sent to");
             return;
         }
+        // A refusal or an invalid answer counts once per dispatch, from the worker running the
+        // task; a result counts from any worker it was sent to (a late answer after a time-out).
+        let running_here = self.workers.get(&worker).is_some_and(|w| w.running.contains_key(&id));
         if let Err(e) = result.outcome.check(&p.spec) {
             self.count(|c| c.rejected_invalid += 1);
             warn!(task = id, %worker, "rejected an invalid result: {e}");
-            // Not a try that counts towards failing the batch (anyone on the router can send
-            // this); the task goes out again.
-            if self.release(id, &worker) {
-                self.count(|c| c.reissued += 1);
+            if running_here {
+                self.strike(&worker, format!("invalid result: {e}"));
+                self.failed(id, &worker, format!("invalid result from worker {worker}: {e}"));
             }
             return;
         }
         match result.outcome {
             Outcome::Refused { reason } => {
-                warn!(task = id, %worker, "worker refused the task: {reason}");
-                if let Some(w) = self.workers.get_mut(&worker) {
-                    w.refusals_in_row += 1;
-                    if w.refusals_in_row >= MAX_REFUSALS_IN_ROW && !w.excluded {
-                        w.excluded = true;
-                        warn!(%worker, "no longer using this worker: it refused {MAX_REFUSALS_IN_ROW} tasks in a row");
-                        self.update_slots();
-                    }
+                if !running_here {
+                    self.count(|c| c.rejected_unknown_task += 1);
+                    warn!(task = id, %worker, "ignored a refusal of task {id} from a worker not running it now");
+                    return;
                 }
+                warn!(task = id, %worker, "worker refused the task: {reason}");
+                self.strike(&worker, format!("refusal: {reason}"));
                 self.failed(id, &worker, format!("refused by worker {worker}: {reason}"));
             }
             Outcome::Done { fitness, steps, terminated, transitions, seconds } => {
                 self.count(|c| c.worker_busy_s += seconds as f64);
                 if let Some(w) = self.workers.get_mut(&worker) {
-                    w.refusals_in_row = 0;
+                    w.strikes_in_row = 0;
+                    w.timeouts_in_row = 0;
                 }
                 let p = self.tasks.remove(&id).expect("looked up above");
                 // Another worker may still run a re-issued copy: its slot frees on its answer.
@@ -297,25 +360,37 @@ impl Dispatcher {
         }
     }
 
-    /// One try of `task` on `worker` failed: try it again elsewhere, or fail its batch.
+    /// `worker` refused a task it ran or answered it with an invalid result; after
+    /// [`MAX_STRIKES_IN_ROW`] in a row it is set aside.
+    fn strike(&mut self, worker: &str, what: String) {
+        let Some(w) = self.workers.get_mut(worker) else { return };
+        w.strikes_in_row += 1;
+        if w.strikes_in_row >= MAX_STRIKES_IN_ROW {
+            let why = format!("{MAX_STRIKES_IN_ROW} refusals or invalid results in a row (the last: {what})");
+            self.set_aside(worker, why);
+        }
+    }
+
+    /// One try of `task` on `worker` failed: try it again elsewhere, or fail its batch once
+    /// [`MAX_TRIES`] distinct workers have failed it.
     fn failed(&mut self, task: u64, worker: &str, why: String) {
         let Some(p) = self.tasks.get_mut(&task) else { return };
-        p.tries += 1;
-        if p.tries < MAX_TRIES {
+        p.refused_by.insert(worker.to_string());
+        if p.refused_by.len() < MAX_TRIES {
             if self.release(task, worker) {
                 self.count(|c| c.reissued += 1);
             }
             return;
         }
         let batch = p.batch;
-        let msg = format!("task {task} failed {MAX_TRIES} times; last: {why}");
+        let msg = format!("task {task} failed on {MAX_TRIES} different workers; last: {why}");
         let ids: Vec<u64> = self.tasks.iter().filter(|(_, p)| p.batch == batch).map(|(&id, _)| id).collect();
         for id in ids {
             let p = self.tasks.remove(&id).unwrap();
             self.release_blobs(&p.spec);
-        }
-        for w in self.workers.values_mut() {
-            w.running.remove(&task);
+            for w in self.workers.values_mut() {
+                w.running.remove(&id);
+            }
         }
         if let Some(b) = self.batches.remove(&batch) {
             let _ = b.done.send(Err(anyhow::anyhow!(msg)));
@@ -329,7 +404,7 @@ impl Dispatcher {
     }
 
     /// Tasks past their deadline go to another worker (the late answer, if any, still counts
-    /// once).
+    /// once); a worker whose tasks keep timing out is set aside.
     fn expire(&mut self, now: Instant) {
         let late: Vec<(String, u64)> = self
             .workers
@@ -337,38 +412,51 @@ impl Dispatcher {
             .flat_map(|(w, s)| s.running.iter().filter(|(_, d)| **d <= now).map(move |(t, _)| (w.clone(), *t)))
             .collect();
         for (w, t) in late {
+            if let Some(p) = self.tasks.get_mut(&t) {
+                p.timed_out_on.insert(w.clone());
+            }
             if self.release(t, &w) {
                 self.count(|c| c.reissued += 1);
                 warn!(task = t, worker = %w, "task timed out after {:?}; re-issuing it", self.task_timeout);
             }
+            let Some(worker) = self.workers.get_mut(&w) else { continue };
+            worker.timeouts_in_row += 1;
+            if worker.timeouts_in_row >= MAX_TIMEOUTS_IN_ROW {
+                self.set_aside(&w, format!("{MAX_TIMEOUTS_IN_ROW} of its tasks in a row timed out"));
+            }
         }
     }
 
-    /// Hands queued tasks to the workers with the most free slots.
+    /// The worker with the most free slots that may run `p` now: one it has not timed out or
+    /// failed on, or, when no such worker is usable at all, any with a free slot. `None`: wait.
+    fn choose(&self, p: &Pending) -> Option<String> {
+        let usable = |w: &Worker| w.excluded.is_none() && !w.running.contains_key(&p.spec.id);
+        let tried = |name: &String| p.timed_out_on.contains(name) || p.refused_by.contains(name);
+        let best = |fresh: bool| {
+            self.workers
+                .iter()
+                .filter(|(name, w)| usable(w) && w.free() > 0 && (!fresh || !tried(name)))
+                .max_by_key(|(name, w)| (w.free(), std::cmp::Reverse((*name).clone())))
+                .map(|(name, _)| name.clone())
+        };
+        let others_usable = self.workers.iter().any(|(name, w)| usable(w) && !tried(name));
+        best(true).or_else(|| if others_usable { None } else { best(false) })
+    }
+
+    /// Hands queued tasks, in order, to the workers with the most free slots (a task waiting
+    /// for a worker other than the ones it timed out on lets the tasks behind it go first).
     fn dispatch(&mut self) {
-        while let Some(&id) = self.queue.front() {
-            let Some(p) = self.tasks.get(&id) else {
-                self.queue.pop_front();
+        let mut waiting = VecDeque::new();
+        while let Some(id) = self.queue.pop_front() {
+            if !self.workers.values().any(|w| w.excluded.is_none() && w.free() > 0) {
+                self.queue.push_front(id);
+                break;
+            }
+            let Some(p) = self.tasks.get(&id) else { continue };
+            let Some(worker) = self.choose(p) else {
+                waiting.push_back(id);
                 continue;
             };
-            let choice = self
-                .workers
-                .iter()
-                .filter(|(_, w)| !w.excluded && w.running.len() < w.slots && !w.running.contains_key(&id))
-                .max_by_key(|(name, w)| (w.slots - w.running.len(), std::cmp::Reverse((*name).clone())))
-                .map(|(name, _)| name.clone());
-            let Some(worker) = choice else {
-                // Said once per spell without workers, after a grace period for workers starting up.
-                if self.workers.values().all(|w| w.excluded) {
-                    let since = *self.idle_since.get_or_insert_with(Instant::now);
-                    if !self.said_waiting && since.elapsed() > Duration::from_secs(3) {
-                        warn!("no workers: waiting for one to join (start one with `aerl-worker --connect ENDPOINT`)");
-                        self.said_waiting = true;
-                    }
-                }
-                return;
-            };
-            self.idle_since = None;
             // Block, not zenoh's default Drop, which may lose a message under load: a lost task
             // stalls until `task_timeout_s`. A worker is sent no more tasks than its free slots,
             // so its queue never fills with them.
@@ -378,15 +466,40 @@ impl Dispatcher {
                 .congestion_control(CongestionControl::Block);
             if let Err(e) = put.wait() {
                 warn!(task = id, %worker, "cannot send the task: {e}");
-                return;
+                self.queue.push_front(id);
+                break;
             }
             let len = p.bytes.len() as u64;
             self.count(|c| c.bytes_out += len);
             let p = self.tasks.get_mut(&id).unwrap();
             p.queued = false;
             p.sent_to.insert(worker.clone());
-            self.queue.pop_front();
             self.workers.get_mut(&worker).unwrap().running.insert(id, Instant::now() + self.task_timeout);
+        }
+        while let Some(id) = waiting.pop_back() {
+            self.queue.push_front(id);
+        }
+        if self.queue.is_empty() || self.workers.values().any(|w| w.excluded.is_none()) {
+            self.idle_since = None;
+            return;
+        }
+        // Said once per spell without usable workers, after a grace period for workers starting up.
+        let since = *self.idle_since.get_or_insert_with(Instant::now);
+        if !self.said_waiting && since.elapsed() > Duration::from_secs(3) {
+            let aside: Vec<String> = self
+                .workers
+                .iter()
+                .filter_map(|(name, w)| w.excluded.as_ref().map(|why| format!("{name} ({why})")))
+                .collect();
+            if aside.is_empty() {
+                warn!("no workers: waiting for one to join (start one with `aerl-worker --connect ENDPOINT`)");
+            } else {
+                warn!(
+                    "no usable workers: every connected worker is set aside ({}); waiting for one to join or restart",
+                    aside.join("; ")
+                );
+            }
+            self.said_waiting = true;
         }
     }
 }

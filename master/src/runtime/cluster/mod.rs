@@ -37,17 +37,27 @@ use self::dispatcher::Dispatcher;
 /// in flight itself.
 const STOP_GRACE: Duration = Duration::from_secs(2);
 
-/// A task refused this many times fails its batch (and the run, with the workers' reasons).
-const MAX_TRIES: u32 = 5;
-/// A worker that refuses this many tasks in a row is no longer used.
-const MAX_REFUSALS_IN_ROW: u32 = 3;
+/// A task refused by (or answered invalidly by) this many distinct workers fails its batch (and
+/// the run, with the workers' reasons).
+const MAX_TRIES: usize = 3;
+/// A worker that refuses or answers invalidly this many tasks in a row is set aside.
+const MAX_STRIKES_IN_ROW: u32 = 3;
+/// A worker on which this many tasks in a row time out is set aside.
+const MAX_TIMEOUTS_IN_ROW: u32 = 3;
+
+/// Result bytes waiting for the dispatcher at most (each message counts at least
+/// [`INBOX_MIN_COST`]); a result past it is dropped and counted (`dropped_inbox`), and its task
+/// goes out again when it times out. A generation's results with transitions take a few MiB.
+const INBOX_BYTES: usize = 64 << 20;
+/// What an empty or tiny message costs in the inbox's budget, so that a flood of them is bounded too.
+const INBOX_MIN_COST: usize = 1 << 10;
 
 /// What the dispatcher reacts to.
 enum Event {
     /// A liveliness token appeared (`Put`) or vanished (`Delete`).
     Liveliness(SampleKind, String),
-    /// A message on the run's result keys.
-    Result(String, Vec<u8>),
+    /// A message on the run's result keys, with what it costs in the inbox's budget.
+    Result(String, Vec<u8>, usize),
     Submit {
         batch: u64,
         specs: Vec<TaskSpec>,
@@ -64,6 +74,8 @@ struct Shared {
     /// Rollout slots of the usable workers.
     slots: Mutex<usize>,
     blobs: Mutex<BlobStore>,
+    /// Bytes of the results waiting in the dispatcher's inbox (see [`INBOX_BYTES`]).
+    inbox_bytes: std::sync::atomic::AtomicUsize,
 }
 
 /// Encoded blobs of the tasks in flight, with the number of unfinished tasks reading each; the
@@ -170,7 +182,12 @@ impl Cluster {
     ) -> anyhow::Result<Self> {
         let session = session.clone();
         let run = aerl_worker::session::fresh_id('r');
-        let shared = Arc::new(Shared { counters: Mutex::default(), slots: Mutex::new(0), blobs: Mutex::default() });
+        let shared = Arc::new(Shared {
+            counters: Mutex::default(),
+            slots: Mutex::new(0),
+            blobs: Mutex::default(),
+            inbox_bytes: Default::default(),
+        });
         let (tx, rx) = channel();
         let zerr = |what: &str, e: zenoh::Error| anyhow::anyhow!("cannot declare the {what}: {e}");
         let t = Mutex::new(tx.clone());
@@ -183,14 +200,37 @@ impl Cluster {
             })
             .wait()
             .map_err(|e| zerr("worker liveliness subscriber", e))?;
-        let t = Mutex::new(tx.clone());
+        let (t, sh) = (Mutex::new(tx.clone()), shared.clone());
         let results = session
             .declare_subscriber(keys::results(&run))
             .callback(move |s| {
-                let _ = t
-                    .lock()
-                    .unwrap()
-                    .send(Event::Result(s.key_expr().as_str().to_string(), s.payload().to_bytes().into_owned()));
+                // Sizes are checked before anything is copied, and the inbox holds a bounded
+                // number of bytes, whatever a client sends.
+                let len = s.payload().len();
+                if len > messages::MAX_RESULT_BYTES {
+                    let mut c = sh.counters.lock().unwrap();
+                    c.bytes_in += len as u64;
+                    c.rejected_oversized += 1;
+                    warn!(key = s.key_expr().as_str(), len, "rejected an oversized result message");
+                    return;
+                }
+                let cost = len.max(INBOX_MIN_COST);
+                let queued = sh.inbox_bytes.fetch_add(cost, std::sync::atomic::Ordering::AcqRel);
+                if queued + cost > INBOX_BYTES {
+                    sh.inbox_bytes.fetch_sub(cost, std::sync::atomic::Ordering::AcqRel);
+                    let mut c = sh.counters.lock().unwrap();
+                    c.bytes_in += len as u64;
+                    c.dropped_inbox += 1;
+                    if c.dropped_inbox.is_power_of_two() {
+                        warn!(
+                            dropped = c.dropped_inbox,
+                            "the result inbox is full: dropping results (their tasks time out and go out again)"
+                        );
+                    }
+                    return;
+                }
+                let key = s.key_expr().as_str().to_string();
+                let _ = t.lock().unwrap().send(Event::Result(key, s.payload().to_bytes().into_owned(), cost));
             })
             .wait()
             .map_err(|e| zerr("result subscriber", e))?;
