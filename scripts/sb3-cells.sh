@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Stable-Baselines3 SAC learning cells beside the `sac` preset's: for each TASK:SEED,
+# master/benches/sb3_learning.py at 109,000 env steps (the `sac` preset cells reach 100k SAC
+# updates at about 109k steps; SB3 makes one update per step after its 10,000 random ones, so
+# 99,000), 1 torch thread, SB3's default order `step`, into docs/results/sb3/TASK-sSEED/:
+# result.json (the 10 evaluation returns, their mean, versions, CPU, wall time) and curve.jsonl
+# (one deterministic episode and SB3's learning signals every 1000 env steps; fields in the
+# script's docstring). Cells run one after another. Each is written in a temporary directory
+# (${AERL_SB3_TMP:-/tmp/aerl-sb3-cells}/TASK-sSEED, its curve flushed row by row, so progress
+# shows there) and moved into place only when complete; a cell whose result.json exists is
+# skipped, so running this again resumes (a cell cut off midway starts over).
+# A cell takes roughly 40 minutes to an hour on one free core (about 45 env steps a second, each
+# with its update, evaluations included).
+#
+# Usage: scripts/sb3-cells.sh [TASK:SEED[,SEED...]]...
+#   default: Hopper-v5:0,1,2 Walker2d-v5:0,1,2 HalfCheetah-v5:3,4
+# Env: AERL_PYTHON (default ~/.cache/aerl/venv/bin/python), AERL_SB3_STEPS (default 109000),
+# AERL_SB3_RESULTS (default docs/results/sb3), AERL_SB3_TMP (default /tmp/aerl-sb3-cells).
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+python=${AERL_PYTHON:-$HOME/.cache/aerl/venv/bin/python}
+steps=${AERL_SB3_STEPS:-109000}
+tmp_root=${AERL_SB3_TMP:-/tmp/aerl-sb3-cells}
+results=${AERL_SB3_RESULTS:-$root/docs/results/sb3}
+[ -x "$python" ] || { echo "sb3-cells: no Python at $python (run scripts/setup.sh, or set AERL_PYTHON)" >&2; exit 1; }
+"$python" -c 'import stable_baselines3' 2>/dev/null || "$python" -m pip install -q stable-baselines3==2.9.2
+
+[ $# -gt 0 ] || set -- Hopper-v5:0,1,2 Walker2d-v5:0,1,2 HalfCheetah-v5:3,4
+cells=()
+for arg in "$@"; do
+    case $arg in *:*) ;; *) echo "sb3-cells: $arg is not TASK:SEED[,SEED...]" >&2; exit 2 ;; esac
+    task=${arg%%:*}
+    IFS=, read -ra seeds <<< "${arg#*:}"
+    for seed in "${seeds[@]}"; do
+        [[ $seed =~ ^[0-9]+$ ]] || { echo "sb3-cells: bad seed '$seed' in $arg" >&2; exit 2; }
+        cells+=("$task:$seed")
+    done
+done
+
+mkdir -p "$results" "$tmp_root"
+for cell in "${cells[@]}"; do
+    task=${cell%%:*} seed=${cell#*:}
+    name=$task-s$seed dest=$results/$task-s$seed tmp=$tmp_root/$task-s$seed
+    if [ -f "$dest/result.json" ]; then
+        echo "sb3-cells: $name done already ($dest/result.json), skipped"
+        continue
+    fi
+    [ ! -e "$dest" ] || { echo "sb3-cells: $dest exists without result.json; move it away first" >&2; exit 1; }
+    rm -rf "$tmp"
+    echo "sb3-cells: $name: $steps env steps, 1 thread, order step, into $tmp ($(date -u +%FT%TZ))"
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$python" "$root/master/benches/sb3_learning.py" \
+        --out "$tmp" "$task" "$steps" "$seed" 1 step
+    [ -f "$tmp/result.json" ] && [ -s "$tmp/curve.jsonl" ] || { echo "sb3-cells: $name left no result" >&2; exit 1; }
+    # The temporary directory may be on another file system: copy beside dest, then rename.
+    rm -rf "$dest.incoming"
+    cp -r "$tmp" "$dest.incoming"
+    mv "$dest.incoming" "$dest"
+    rm -rf "$tmp"
+    echo "sb3-cells: $name done: $("$python" -c 'import json,sys; r=json.load(open(sys.argv[1])); print("return %.1f in %.0f s" % (r["return"], r["wall_time_s"]))' "$dest/result.json")"
+done
