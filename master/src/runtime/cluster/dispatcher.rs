@@ -28,6 +28,9 @@ use crate::runtime::evaluator::WireCounters;
 
 use super::{Event, MAX_STRIKES_IN_ROW, MAX_TIMEOUTS_IN_ROW, MAX_TRIES, Shared};
 
+/// One of the rejection counters.
+type Counter = fn(&mut WireCounters) -> &mut u64;
+
 /// A worker the dispatcher may hand tasks to.
 struct Worker {
     /// Its live liveliness tokens, each with the slots it claims. A worker normally has one; a
@@ -141,6 +144,16 @@ impl Dispatcher {
 
     fn count(&self, f: impl FnOnce(&mut WireCounters)) {
         f(&mut self.shared.counters.lock().unwrap());
+    }
+
+    /// Counts one rejected message on `counter`; returns the count where the message is to be
+    /// logged: the 1st, 2nd, 4th, 8th, ... of its kind, so that a client flooding the learner
+    /// with bad messages cannot flood its log (the metrics count every one).
+    fn reject(&self, counter: Counter) -> Option<u64> {
+        let mut c = self.shared.counters.lock().unwrap();
+        let n = counter(&mut c);
+        *n += 1;
+        n.is_power_of_two().then_some(*n)
     }
 
     fn update_slots(&self) {
@@ -285,13 +298,15 @@ impl Dispatcher {
         let result: TaskResult = match messages::decode(bytes, messages::MAX_RESULT_BYTES, Some(&self.run)) {
             Ok((_, r)) => r,
             Err(e) => {
-                self.count(|c| match e {
-                    WireError::Codec(CodecError::TooLarge { .. }) => c.rejected_oversized += 1,
-                    WireError::Version { .. } => c.rejected_version += 1,
-                    WireError::OtherRun { .. } => c.rejected_run += 1,
-                    WireError::Codec(_) | WireError::Invalid(_) => c.rejected_malformed += 1,
-                });
-                warn!(key, "rejected a result message: {e}");
+                let counter: Counter = match e {
+                    WireError::Codec(CodecError::TooLarge { .. }) => |c| &mut c.rejected_oversized,
+                    WireError::Version { .. } => |c| &mut c.rejected_version,
+                    WireError::OtherRun { .. } => |c| &mut c.rejected_run,
+                    WireError::Codec(_) | WireError::Invalid(_) => |c| &mut c.rejected_malformed,
+                };
+                if let Some(n) = self.reject(counter) {
+                    warn!(key, of_this_kind = n, "rejected a result message: {e}");
+                }
                 return;
             }
         };
@@ -303,23 +318,24 @@ impl Dispatcher {
             if id < self.finished_below {
                 self.count(|c| c.duplicates += 1);
                 debug!(task = id, %worker, "ignoring a result for a task already counted");
-            } else {
-                self.count(|c| c.rejected_unknown_task += 1);
-                warn!(task = id, %worker, "rejected a result for a task this run never issued");
+            } else if let Some(n) = self.reject(|c| &mut c.rejected_unknown_task) {
+                warn!(task = id, %worker, of_this_kind = n, "rejected a result for a task this run never issued");
             }
             return;
         };
         if !p.sent_to.contains(&worker) {
-            self.count(|c| c.rejected_unknown_task += 1);
-            warn!(task = id, %worker, "rejected a result for task {id} from a worker it was never sent to");
+            if let Some(n) = self.reject(|c| &mut c.rejected_unknown_task) {
+                warn!(task = id, %worker, of_this_kind = n, "rejected a result for task {id} from a worker it was never sent to");
+            }
             return;
         }
         // A refusal or an invalid answer counts once per dispatch, from the worker running the
         // task; a result counts from any worker it was sent to (a late answer after a time-out).
         let running_here = self.workers.get(&worker).is_some_and(|w| w.running.contains_key(&id));
         if let Err(e) = result.outcome.check(&p.spec) {
-            self.count(|c| c.rejected_invalid += 1);
-            warn!(task = id, %worker, "rejected an invalid result: {e}");
+            if let Some(n) = self.reject(|c| &mut c.rejected_invalid) {
+                warn!(task = id, %worker, of_this_kind = n, "rejected an invalid result: {e}");
+            }
             if running_here {
                 self.strike(&worker, format!("invalid result: {e}"));
                 self.failed(id, &worker, format!("invalid result from worker {worker}: {e}"));
@@ -329,8 +345,9 @@ impl Dispatcher {
         match result.outcome {
             Outcome::Refused { reason } => {
                 if !running_here {
-                    self.count(|c| c.rejected_unknown_task += 1);
-                    warn!(task = id, %worker, "ignored a refusal of task {id} from a worker not running it now");
+                    if let Some(n) = self.reject(|c| &mut c.rejected_unknown_task) {
+                        warn!(task = id, %worker, of_this_kind = n, "ignored a refusal of task {id} from a worker not running it now");
+                    }
                     return;
                 }
                 warn!(task = id, %worker, "worker refused the task: {reason}");
