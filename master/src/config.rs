@@ -171,6 +171,10 @@ pub struct Config {
     pub diversity_every: u64,
     /// Seconds a worker may take for one task before it goes to another worker.
     pub task_timeout_s: f64,
+    /// Share of the tasks whose result a second worker recomputes and must match bit for bit (a
+    /// third decides a mismatch; the wrong worker is set aside): 0 = none, where every worker is
+    /// trusted. Every result of a worker not yet vouched for is verified too (see the README).
+    pub verify_fraction: f64,
     /// Learner device: "auto" (CUDA if present), "cpu" or "cuda".
     pub device: String,
 }
@@ -224,6 +228,7 @@ impl Config {
             actor_eval_every: 5,
             checkpoint_every: 10,
             task_timeout_s: 300.0,
+            verify_fraction: 0.0,
             diversity_every: 50,
             device: "auto".into(),
         };
@@ -415,6 +420,9 @@ impl Config {
             bail!("batch_size = {} must be in [1, replay_capacity = {}]", self.batch_size, self.replay_capacity);
         }
         positive("task_timeout_s", self.task_timeout_s)?;
+        if !(0.0..=1.0).contains(&self.verify_fraction) {
+            bail!("verify_fraction = {} must be in [0, 1] (0: no verification)", self.verify_fraction);
+        }
         if !matches!(self.device.as_str(), "auto" | "cpu" | "cuda") {
             bail!("device = {:?}; expected \"auto\", \"cpu\" or \"cuda\"", self.device);
         }

@@ -259,3 +259,70 @@ fn oversized_messages_are_dropped_before_they_are_copied() {
         read(&wlog)
     );
 }
+
+#[test]
+fn under_verification_a_worker_giving_wrong_valid_results_is_caught_named_and_changes_nothing() {
+    let dir = scratch("verify");
+    let reference = run_local(&dir, &config(&dir, "aesac", "Hopper-v5", 6, ""), "clean", 1);
+    let dir = dir.join("verified");
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = config(&dir, "aesac", "Hopper-v5", 6, "verify_fraction = 0.25\ntask_timeout_s = 30.0\n");
+    let remote = Remote::new(&dir, 3);
+    let run = dir.join("run");
+    let log = run.with_extension("log");
+    let child = learner(&cfg, &run, &remote.args());
+    // The liar, under worker2's credential: every task answered at once with a result that passes
+    // every content check (a plausible return, steps, transitions of Hopper's shapes), and is wrong.
+    let z = client(remote.port, Some(&Credential::read(&remote.workers[2]).unwrap()), 3000).unwrap();
+    let liar = "worker2-dddddddddddd";
+    let (z2, told) = (z.clone(), Arc::new(Mutex::new(0u32)));
+    let counter = told.clone();
+    let _tasks = z
+        .declare_subscriber(format!("aerl/*/task/{liar}"))
+        .callback(move |sample| {
+            let Ok((run, spec)) = messages::decode::<TaskSpec>(&sample.payload().to_bytes(), 1 << 20, None) else {
+                return;
+            };
+            let (o, a, n) = (spec.layout.obs_dim, spec.layout.act_dim, 7);
+            let transitions = spec.record.then(|| Transitions {
+                obs_dim: o,
+                act_dim: a,
+                obs: vec![0.0; n * o],
+                act: vec![0.0; n * a],
+                reward: vec![1.0; n],
+                next_obs: vec![0.0; n * o],
+                terminated: vec![false; n],
+            });
+            let outcome = Outcome::Done { fitness: 7.0, steps: n as u32, terminated: false, transitions, seconds: 0.1 };
+            let lie = TaskResult { task: spec.id, worker: liar.into(), outcome };
+            let _ = z2.put(format!("aerl/{run}/result/{liar}"), messages::encode(&run, &lie).unwrap()).wait();
+            *counter.lock().unwrap() += 1;
+        })
+        .wait()
+        .unwrap();
+    let _token = z.liveliness().declare_token(token(liar, 2)).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let mut honest = [remote.worker(0, 0, &dir.join("w0.log")), remote.worker(1, 0, &dir.join("w1.log"))];
+    finish(child, &log, Duration::from_secs(240));
+    for w in &mut honest {
+        signal(w.id(), libc::SIGTERM);
+        let _ = w.wait();
+    }
+    assert!(*told.lock().unwrap() >= 1, "the liar was never given a task, so nothing was tested");
+    assert_eq!(algorithm_rows(&run), algorithm_rows(&reference), "the liar's results changed the run");
+    let said = read(&log);
+    assert!(
+        said.lines().any(|l| l.contains("caught a worker giving wrong results") && l.contains(liar)),
+        "the learner did not name the liar:\n{said}"
+    );
+    let rows = metrics(&run);
+    let last = rows.last().unwrap();
+    assert_eq!(last["workers_caught"], 1, "{last:?}");
+    assert_eq!(last["caught_workers"], serde_json::json!([liar]), "{last:?}");
+    let episodes: u64 = rows.iter().map(|r| r["fitness"].as_array().unwrap().len() as u64).sum();
+    eprintln!(
+        "verify_fraction 0.25: {} episodes run again to verify, beside {episodes} population episodes",
+        last["verified"]
+    );
+    assert!(last["verified"].as_u64().unwrap() >= 1);
+}

@@ -256,6 +256,7 @@ pub fn evaluator(session: &zenoh::Session, cfg: &Config, assets: &std::path::Pat
         cfg.env_id()?,
         cfg.layout()?,
         std::time::Duration::from_secs_f64(cfg.task_timeout_s),
+        cfg.verify_fraction,
         Some(assets.to_path_buf()),
     )
 }

@@ -20,7 +20,7 @@ use syntaxdot_summary::SummaryWriter;
 
 /// Fields of a [`Row`] that depend on where and when rollouts ran (clock, workers, wire), not
 /// on the algorithm: two runs of one config agree on every other field, bit for bit.
-pub const RUNTIME_FIELDS: [&str; 15] = [
+pub const RUNTIME_FIELDS: [&str; 18] = [
     "wall_time_s",
     "learner_s",
     "workers",
@@ -36,6 +36,9 @@ pub const RUNTIME_FIELDS: [&str; 15] = [
     "rejected_unknown_task",
     "rejected_invalid",
     "dropped_inbox",
+    "verified",
+    "workers_caught",
+    "caught_workers",
 ];
 
 /// One metrics row per generation (SPEC section 6).
@@ -106,6 +109,8 @@ pub struct Row {
     /// Wire counters of the evaluator, cumulative (all zero in-process).
     #[serde(flatten)]
     pub wire: crate::runtime::evaluator::WireCounters,
+    /// Workers caught giving wrong results so far (`verify_fraction`), by name.
+    pub caught_workers: Vec<String>,
 }
 
 /// Scalars written to TensorBoard: `(tag, row field)`.

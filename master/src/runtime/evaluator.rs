@@ -113,6 +113,10 @@ pub struct WireCounters {
     pub rejected_invalid: u64,
     /// Results dropped unread because the learner's inbox was full (a flood).
     pub dropped_inbox: u64,
+    /// Episodes run again on another worker to verify a result (`verify_fraction`).
+    pub verified: u64,
+    /// Workers caught giving a result that two others contradict.
+    pub workers_caught: u64,
 }
 
 /// Runs batches of rollouts.
@@ -126,6 +130,10 @@ pub trait Evaluator {
     /// The wire counters so far.
     fn counters(&self) -> WireCounters {
         WireCounters::default()
+    }
+    /// Workers caught giving wrong results so far, by name (none in-process).
+    fn caught(&self) -> Vec<String> {
+        Vec::new()
     }
     /// Submits and collects one batch.
     fn evaluate(&mut self, tasks: Vec<EvalTask>) -> anyhow::Result<Vec<Rollout>> {

@@ -501,6 +501,7 @@ impl<E: Evaluator> Trainer<E> {
             learner_s: 0.0,
             workers: self.evaluator.slots(),
             wire: self.evaluator.counters(),
+            caught_workers: self.evaluator.caught(),
         }
     }
 }

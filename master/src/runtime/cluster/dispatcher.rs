@@ -8,6 +8,11 @@
 //! worker where one has a free slot; a worker that keeps refusing, answering invalid results or
 //! timing out is set aside, with a log line that says why; a second token for a known worker
 //! keeps its running tasks and never raises its slots.
+//!
+//! With `verify_fraction` above 0 it also verifies results ([`super::verify`]): a verified task
+//! goes to a second worker, and a third where the two disagree; the worker whose result the
+//! other two contradict is set aside, named, and its results in the batches not yet delivered
+//! are recomputed elsewhere.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet, VecDeque};
 use std::sync::Arc;
@@ -26,6 +31,7 @@ use zenoh::{Session, Wait};
 
 use crate::runtime::evaluator::WireCounters;
 
+use super::verify::{self, VOUCH_AFTER, Verdict};
 use super::{Event, MAX_STRIKES_IN_ROW, MAX_TIMEOUTS_IN_ROW, MAX_TRIES, Shared};
 
 /// One of the rejection counters.
@@ -44,6 +50,8 @@ struct Worker {
     timeouts_in_row: u32,
     /// Why it is set aside (kept out of dispatch until it rejoins), if it is.
     excluded: Option<String>,
+    /// Times its result agreed with another worker's (see [`VOUCH_AFTER`]).
+    agreed: u32,
 }
 
 impl Worker {
@@ -70,6 +78,10 @@ struct Pending {
     refused_by: BTreeSet<String>,
     /// Workers on which its deadline passed: it goes elsewhere while another worker has a free slot.
     timed_out_on: BTreeSet<String>,
+    /// In the verified share (see [`verify::chosen`]).
+    verify: bool,
+    /// Results of workers still to be checked against another worker's, in arrival order.
+    answers: Vec<(String, Rollout)>,
 }
 
 /// A batch being collected.
@@ -86,28 +98,43 @@ pub(super) struct Dispatcher {
     shared: Arc<Shared>,
     env_set: u64,
     task_timeout: Duration,
+    /// Share of the tasks verified on a second worker (0: none, and no other result either).
+    verify_fraction: f64,
     workers: BTreeMap<String, Worker>,
     /// Tokens of workers that cannot serve this run (another version or environment set), logged once.
     ignored: HashSet<String>,
     tasks: HashMap<u64, Pending>,
     queue: VecDeque<u64>,
     batches: HashMap<u64, BatchState>,
+    /// Tasks of the batches not yet delivered whose result is in, with the worker it came from
+    /// (so that a worker caught giving wrong results has its results recomputed).
+    accepted: HashMap<u64, (String, Pending)>,
     /// Every task id below this was submitted (so an unknown id below it is a finished task).
     finished_below: u64,
     /// Since when tasks wait with no usable worker, and whether that was said.
     idle_since: Option<Instant>,
     said_waiting: bool,
+    /// Whether a task waiting for a second worker to verify it was said.
+    said_verify_waiting: bool,
 }
 
 impl Dispatcher {
     /// The dispatcher of `run` on `session`: no worker yet, nothing to do.
-    pub(super) fn new(session: Session, run: String, shared: Arc<Shared>, task_timeout: Duration) -> Self {
+    pub(super) fn new(
+        session: Session,
+        run: String,
+        shared: Arc<Shared>,
+        task_timeout: Duration,
+        verify_fraction: f64,
+    ) -> Self {
         Dispatcher {
             session,
             run,
             shared,
             env_set: env_set_id(),
             task_timeout,
+            verify_fraction,
+            accepted: HashMap::new(),
             workers: BTreeMap::new(),
             ignored: HashSet::new(),
             tasks: HashMap::new(),
@@ -116,6 +143,7 @@ impl Dispatcher {
             finished_below: 0,
             idle_since: None,
             said_waiting: false,
+            said_verify_waiting: false,
         }
     }
 
@@ -200,8 +228,14 @@ impl Dispatcher {
                     return;
                 }
                 let tokens = BTreeMap::from([(key.to_string(), ad.slots)]);
-                let w =
-                    Worker { tokens, running: BTreeMap::new(), strikes_in_row: 0, timeouts_in_row: 0, excluded: None };
+                let w = Worker {
+                    tokens,
+                    running: BTreeMap::new(),
+                    strikes_in_row: 0,
+                    timeouts_in_row: 0,
+                    excluded: None,
+                    agreed: 0,
+                };
                 self.workers.insert(ad.worker.clone(), w);
                 self.update_slots();
                 info!(worker = %ad.worker, slots = ad.slots, workers = self.workers.len(), "worker joined");
@@ -262,6 +296,7 @@ impl Dispatcher {
             };
             self.finished_below = self.finished_below.max(spec.id + 1);
             self.queue.push_back(spec.id);
+            let spec_id = spec.id;
             self.tasks.insert(
                 spec.id,
                 Pending {
@@ -273,6 +308,8 @@ impl Dispatcher {
                     queued: true,
                     refused_by: BTreeSet::new(),
                     timed_out_on: BTreeSet::new(),
+                    verify: self.verify_fraction > 0.0 && verify::chosen(spec_id, self.verify_fraction),
+                    answers: Vec::new(),
                 },
             );
         }
@@ -288,6 +325,11 @@ impl Dispatcher {
             for w in self.workers.values_mut() {
                 w.running.remove(&id);
             }
+        }
+        let done: Vec<u64> = self.accepted.iter().filter(|(_, (_, p))| p.batch == batch).map(|(&id, _)| id).collect();
+        for id in done {
+            let (_, p) = self.accepted.remove(&id).unwrap();
+            self.release_blobs(&p.spec);
         }
         self.batches.remove(&batch);
     }
@@ -356,24 +398,131 @@ impl Dispatcher {
             }
             Outcome::Done { fitness, steps, terminated, transitions, seconds } => {
                 self.count(|c| c.worker_busy_s += seconds as f64);
+                // Another worker may still run a re-issued copy: its slot frees on its answer.
                 if let Some(w) = self.workers.get_mut(&worker) {
                     w.strikes_in_row = 0;
                     w.timeouts_in_row = 0;
-                }
-                let p = self.tasks.remove(&id).expect("looked up above");
-                // Another worker may still run a re-issued copy: its slot frees on its answer.
-                if let Some(w) = self.workers.get_mut(&worker) {
                     w.running.remove(&id);
                 }
-                self.release_blobs(&p.spec);
-                let Some(b) = self.batches.get_mut(&p.batch) else { return };
-                b.results[p.index] = Some(Rollout { fitness, steps, terminated, transitions });
-                b.left -= 1;
-                if b.left == 0 {
-                    let b = self.batches.remove(&p.batch).unwrap();
-                    let _ = b.done.send(Ok(b.results.into_iter().map(|r| r.expect("every result is in")).collect()));
+                self.answer(id, worker, Rollout { fitness, steps, terminated, transitions });
+            }
+        }
+    }
+
+    /// `worker`'s valid result `r` of task `id`: accepted, or, where it is to be verified, checked
+    /// against another worker's.
+    fn answer(&mut self, id: u64, worker: String, r: Rollout) {
+        let vouched = self.workers.get(&worker).is_some_and(|w| w.agreed >= VOUCH_AFTER);
+        let p = self.tasks.get_mut(&id).expect("the caller looked it up");
+        if self.verify_fraction == 0.0 || (p.answers.is_empty() && vouched && !p.verify) {
+            return self.accept(id, worker, r);
+        }
+        if p.answers.iter().any(|(w, _)| *w == worker) {
+            return; // its own answer again (a copy it was sent after a time-out)
+        }
+        let verifying = !p.answers.is_empty();
+        p.answers.push((worker.clone(), r));
+        if verifying {
+            self.count(|c| c.verified += 1);
+        }
+        let p = self.tasks.get_mut(&id).unwrap();
+        match p.answers.len() {
+            1 => {}
+            2 if verify::same(&p.answers[0].1, &p.answers[1].1) => {
+                let (first, r) = p.answers.swap_remove(0);
+                p.answers.clear();
+                self.agreed(&[&first, &worker]);
+                return self.accept(id, first, r);
+            }
+            2 => {
+                let (a, b) = (&p.answers[0].0, &p.answers[1].0);
+                warn!(task = id, %a, %b, "two workers' results of one task differ; a third decides");
+            }
+            _ => {
+                let (third, r3) = p.answers.pop().expect("three answers");
+                let (names, results): (Vec<String>, Vec<Rollout>) = p.answers.drain(..).unzip();
+                match verify::decide(&results[0], &results[1], &r3) {
+                    Verdict::Wrong(k) => {
+                        let (liar, honest) = (&names[k], &names[1 - k]);
+                        self.agreed(&[honest, &third]);
+                        let why = format!("its result of task {id} differs from those of {honest} and {third}");
+                        self.catch(liar, why);
+                        return self.accept(id, third, r3);
+                    }
+                    Verdict::NoMajority => {
+                        let batch = p.batch;
+                        let msg = format!(
+                            "task {id}: workers {}, {} and {third} gave three different results (two wrong workers, \
+                             or a result that is not a function of its task)",
+                            names[0], names[1]
+                        );
+                        return self.fail_batch(batch, msg);
+                    }
                 }
             }
+        }
+        // Another worker's result is wanted: the task goes out again unless a copy runs elsewhere.
+        if self.release(id, &worker) {
+            self.count(|c| c.reissued += 1);
+        }
+    }
+
+    /// Each of `workers` had a result agree with another worker's.
+    fn agreed(&mut self, workers: &[&String]) {
+        for name in workers {
+            if let Some(w) = self.workers.get_mut(*name) {
+                w.agreed += 1;
+            }
+        }
+    }
+
+    /// `worker` gave a wrong result: it is set aside and named, and its results in the batches
+    /// not yet delivered, and its unchecked answers, are dropped (those tasks go out again).
+    fn catch(&mut self, worker: &str, why: String) {
+        self.count(|c| c.workers_caught += 1);
+        self.shared.caught.lock().unwrap().push(worker.to_string());
+        warn!(%worker, "caught a worker giving wrong results ({why}): recomputing its results of the batches in flight");
+        self.set_aside(worker, format!("it gave a wrong result ({why})"));
+        let theirs: Vec<u64> = self.accepted.iter().filter(|(_, (w, _))| w == worker).map(|(&id, _)| id).collect();
+        for id in theirs {
+            let (_, mut p) = self.accepted.remove(&id).unwrap();
+            if let Some(b) = self.batches.get_mut(&p.batch) {
+                b.results[p.index] = None;
+                b.left += 1;
+            }
+            p.refused_by.insert(worker.to_string());
+            p.queued = false;
+            self.tasks.insert(id, p);
+        }
+        let ids: Vec<u64> = self.tasks.keys().copied().collect();
+        for id in ids {
+            self.tasks.get_mut(&id).unwrap().answers.retain(|(w, _)| w != worker);
+            if self.release(id, worker) {
+                self.count(|c| c.reissued += 1);
+            }
+        }
+    }
+
+    /// Task `id`'s result `r`, from `worker`, is in; its batch is delivered once its last is.
+    fn accept(&mut self, id: u64, worker: String, r: Rollout) {
+        let p = self.tasks.remove(&id).expect("the caller looked it up");
+        let Some(b) = self.batches.get_mut(&p.batch) else {
+            self.release_blobs(&p.spec);
+            return;
+        };
+        b.results[p.index] = Some(r);
+        b.left -= 1;
+        let (batch, done) = (p.batch, b.left == 0);
+        self.accepted.insert(id, (worker, p));
+        if done {
+            let b = self.batches.remove(&batch).unwrap();
+            let ids: Vec<u64> =
+                self.accepted.iter().filter(|(_, (_, p))| p.batch == batch).map(|(&id, _)| id).collect();
+            for id in ids {
+                let (_, p) = self.accepted.remove(&id).unwrap();
+                self.release_blobs(&p.spec);
+            }
+            let _ = b.done.send(Ok(b.results.into_iter().map(|r| r.expect("every result is in")).collect()));
         }
     }
 
@@ -400,7 +549,11 @@ impl Dispatcher {
             return;
         }
         let batch = p.batch;
-        let msg = format!("task {task} failed on {MAX_TRIES} different workers; last: {why}");
+        self.fail_batch(batch, format!("task {task} failed on {MAX_TRIES} different workers; last: {why}"));
+    }
+
+    /// Fails `batch` with `msg` (and the run with it), forgetting its tasks.
+    fn fail_batch(&mut self, batch: u64, msg: String) {
         let ids: Vec<u64> = self.tasks.iter().filter(|(_, p)| p.batch == batch).map(|(&id, _)| id).collect();
         for id in ids {
             let p = self.tasks.remove(&id).unwrap();
@@ -408,6 +561,11 @@ impl Dispatcher {
             for w in self.workers.values_mut() {
                 w.running.remove(&id);
             }
+        }
+        let done: Vec<u64> = self.accepted.iter().filter(|(_, (_, p))| p.batch == batch).map(|(&id, _)| id).collect();
+        for id in done {
+            let (_, p) = self.accepted.remove(&id).unwrap();
+            self.release_blobs(&p.spec);
         }
         if let Some(b) = self.batches.remove(&batch) {
             let _ = b.done.send(Err(anyhow::anyhow!(msg)));
@@ -447,16 +605,20 @@ impl Dispatcher {
     /// The worker with the most free slots that may run `p` now: one it has not timed out or
     /// failed on, or, when no such worker is usable at all, any with a free slot. `None`: wait.
     fn choose(&self, p: &Pending) -> Option<String> {
-        let usable = |w: &Worker| w.excluded.is_none() && !w.running.contains_key(&p.spec.id);
+        // A worker whose answer awaits another's never gets the task again.
+        let answered = |name: &String| p.answers.iter().any(|(w, _)| w == name);
+        let usable = |(name, w): (&String, &Worker)| {
+            w.excluded.is_none() && !w.running.contains_key(&p.spec.id) && !answered(name)
+        };
         let tried = |name: &String| p.timed_out_on.contains(name) || p.refused_by.contains(name);
         let best = |fresh: bool| {
             self.workers
                 .iter()
-                .filter(|(name, w)| usable(w) && w.free() > 0 && (!fresh || !tried(name)))
+                .filter(|&(name, w)| usable((name, w)) && w.free() > 0 && (!fresh || !tried(name)))
                 .max_by_key(|(name, w)| (w.free(), std::cmp::Reverse((*name).clone())))
                 .map(|(name, _)| name.clone())
         };
-        let others_usable = self.workers.iter().any(|(name, w)| usable(w) && !tried(name));
+        let others_usable = self.workers.iter().any(|(name, w)| usable((name, w)) && !tried(name));
         best(true).or_else(|| if others_usable { None } else { best(false) })
     }
 
@@ -471,6 +633,17 @@ impl Dispatcher {
             }
             let Some(p) = self.tasks.get(&id) else { continue };
             let Some(worker) = self.choose(p) else {
+                let answered: Vec<&str> = p.answers.iter().map(|(w, _)| w.as_str()).collect();
+                let other = self.workers.iter().any(|(n, w)| w.excluded.is_none() && !answered.contains(&n.as_str()));
+                if !answered.is_empty() && !other && !self.said_verify_waiting {
+                    warn!(
+                        task = id,
+                        "the task waits for a worker other than {}: verifying a result takes two workers, settling a \
+                         disagreement three",
+                        answered.join(", ")
+                    );
+                    self.said_verify_waiting = true;
+                }
                 waiting.push_back(id);
                 continue;
             };

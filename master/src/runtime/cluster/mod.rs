@@ -30,6 +30,7 @@ use zenoh::{Session, Wait};
 use crate::runtime::evaluator::{Batch, EvalTask, Evaluator, WireCounters};
 
 mod dispatcher;
+mod verify;
 
 use self::dispatcher::Dispatcher;
 
@@ -76,6 +77,8 @@ struct Shared {
     blobs: Mutex<BlobStore>,
     /// Bytes of the results waiting in the dispatcher's inbox (see [`INBOX_BYTES`]).
     inbox_bytes: std::sync::atomic::AtomicUsize,
+    /// Workers caught giving wrong results, in the order they were caught.
+    caught: Mutex<Vec<String>>,
 }
 
 /// Encoded blobs of the tasks in flight, with the number of unfinished tasks reading each; the
@@ -155,29 +158,18 @@ pub struct Cluster {
 type Waiting = (Receiver<anyhow::Result<Vec<Rollout>>>, Vec<EvalTask>);
 
 impl Cluster {
-    /// Opens the learner's session with `zenoh` and starts serving; rollouts are of `env` with
-    /// policies of `layout`; a task unanswered after `task_timeout` goes to another worker.
-    pub fn new(
-        zenoh: zenoh::Config,
-        env: EnvId,
-        layout: PolicyLayout,
-        task_timeout: Duration,
-        assets: Option<PathBuf>,
-    ) -> anyhow::Result<Self> {
-        let session = open(zenoh)?;
-        let mut c = Cluster::on_session(&session, env, layout, task_timeout, assets)?;
-        c.owns_session = true;
-        Ok(c)
-    }
-
     /// An evaluator of its own run on an open `session` (several runs may share one session and
     /// its workers: an experiment grid). With `assets`, a learner told to stop while no worker is
     /// connected finishes the generation in flight on its own cores (see [`Evaluator::collect`]).
+    /// Rollouts are of `env` with policies of `layout`; a task unanswered after `task_timeout`
+    /// goes to another worker; a share `verify_fraction` of the tasks is verified on a second
+    /// worker (see the dispatcher).
     pub fn on_session(
         session: &Session,
         env: EnvId,
         layout: PolicyLayout,
         task_timeout: Duration,
+        verify_fraction: f64,
         assets: Option<PathBuf>,
     ) -> anyhow::Result<Self> {
         let session = session.clone();
@@ -187,6 +179,7 @@ impl Cluster {
             slots: Mutex::new(0),
             blobs: Mutex::default(),
             inbox_bytes: Default::default(),
+            caught: Mutex::default(),
         });
         let (tx, rx) = channel();
         let zerr = |what: &str, e: zenoh::Error| anyhow::anyhow!("cannot declare the {what}: {e}");
@@ -255,7 +248,7 @@ impl Cluster {
                 .wait()
                 .map_err(|e| zerr("blob queryable", e))?
         };
-        let dispatcher = Dispatcher::new(session.clone(), run.clone(), shared.clone(), task_timeout);
+        let dispatcher = Dispatcher::new(session.clone(), run.clone(), shared.clone(), task_timeout, verify_fraction);
         let dispatcher = std::thread::Builder::new().name("dispatcher".into()).spawn(move || dispatcher.run(rx))?;
         info!(run = %run, "learner session open; waiting for workers");
         Ok(Cluster {
@@ -390,6 +383,10 @@ impl Evaluator for Cluster {
 
     fn counters(&self) -> WireCounters {
         *self.shared.counters.lock().unwrap()
+    }
+
+    fn caught(&self) -> Vec<String> {
+        self.shared.caught.lock().unwrap().clone()
     }
 }
 
