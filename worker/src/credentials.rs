@@ -64,7 +64,8 @@ impl Credential {
         Ok(Credential { user: user.to_string(), password: password.to_string() })
     }
 
-    /// Reads a worker's credential file (one line).
+    /// Reads a worker's credential file (one line; `-` reads it from standard input, as a
+    /// learner hands its local workers theirs, never on disk).
     pub fn read(path: &Path) -> anyhow::Result<Self> {
         let lines = read_lines(path)?;
         match &lines[..] {
@@ -91,9 +92,15 @@ impl Credential {
     }
 }
 
-/// The non-empty, non-comment lines of `path`, with their numbers.
+/// The non-empty, non-comment lines of `path` (`-`: standard input), with their numbers.
 fn read_lines(path: &Path) -> anyhow::Result<Vec<(usize, String)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read credentials {}", path.display()))?;
+    let text = if path == Path::new("-") {
+        let mut text = String::new();
+        std::io::Read::read_to_string(&mut std::io::stdin(), &mut text).context("cannot read a credential on stdin")?;
+        text
+    } else {
+        std::fs::read_to_string(path).with_context(|| format!("cannot read credentials {}", path.display()))?
+    };
     Ok(text
         .lines()
         .enumerate()

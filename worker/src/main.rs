@@ -28,7 +28,8 @@ struct Args {
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
     /// This worker's credential, one `user:password` line (made by `aerl credentials`; the learner
-    /// holds it in its --credentials dictionary). Its user name is the worker's identity.
+    /// holds it in its --credentials dictionary), `-` for standard input. Its user name is the
+    /// worker's identity.
     #[arg(long, value_name = "FILE", env = "AERL_CREDENTIALS")]
     credentials: Option<PathBuf>,
     /// Rollouts run at once, one thread each (default: the CPUs this process may use: its

@@ -244,7 +244,8 @@ pub fn start_session(
     if w.worker_step_sleep_us > 0 {
         extra.extend(["--step-sleep-us".to_string(), w.worker_step_sleep_us.to_string()]);
     }
-    let workers = LocalWorkers::spawn(local, &endpoint, assets, log_dir, &extra, door)?;
+    let credentials = door.map_or_else(Vec::new, |d| d.local.clone());
+    let workers = LocalWorkers::spawn(local, &endpoint, assets, log_dir, &extra, &credentials)?;
     eprintln!("aerl: {local} local worker(s) on {endpoint} (logs in {})", log_dir.display());
     Ok((session, Some(workers)))
 }

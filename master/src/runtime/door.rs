@@ -1,23 +1,24 @@
 //! The learner's door: which clients its own router lets in. By default only those presenting
 //! a worker credential ([`aerl_worker::credentials`]): one made per run for each local worker
-//! (in a private directory that lives as long as they do), and those of `--credentials`, the
-//! dictionary of the remote workers.
+//! (handed to it on its standard input, never on disk), and those of `--credentials`, the
+//! dictionary of the remote workers. Zenoh reads the dictionary from a file when the session
+//! opens; it lies in a private directory (0700) that is removed right after.
 
 use std::path::{Path, PathBuf};
 
 use aerl_worker::credentials::{self, Credential};
 use anyhow::Context;
 
-/// The credentials a learner's router accepts, on disk for as long as this lives.
+/// The credentials a learner's router accepts.
 pub struct Door {
-    /// Private directory (0700) holding the dictionary and the local workers' files.
+    /// Private directory (0700) holding the dictionary until the session has read it.
     dir: PathBuf,
     /// The dictionary Zenoh reads when the session opens (removed once it has: see [`Door::opened`]).
     dictionary: PathBuf,
     /// Every user it lets in.
     users: Vec<String>,
-    /// Credential files of the local workers, one each.
-    pub local: Vec<PathBuf>,
+    /// The local workers' credentials, one each.
+    pub local: Vec<Credential>,
 }
 
 impl Door {
@@ -36,13 +37,8 @@ impl Door {
         }
         let dir = private_dir()?;
         let mut door = Door { dictionary: dir.join("learner.dict"), dir, users: Vec::new(), local: Vec::new() };
-        for k in 0..local {
-            let c = Credential::generate(&format!("local{k}"))?;
-            let path = door.dir.join(format!("local{k}.cred"));
-            credentials::write_private(&path, &c.line())?;
-            door.local.push(path);
-            creds.push(c);
-        }
+        door.local = (0..local).map(|k| Credential::generate(&format!("local{k}"))).collect::<anyhow::Result<_>>()?;
+        creds.extend(door.local.iter().cloned());
         let dict: String = creds.iter().map(|c| c.line() + "\n").collect();
         credentials::write_private(&door.dictionary, &dict)?;
         door.users = creds.into_iter().map(|c| c.user).collect();
@@ -56,7 +52,7 @@ impl Door {
 
     /// The session has read the dictionary: it need not stay on disk.
     pub fn opened(&self) {
-        let _ = std::fs::remove_file(&self.dictionary);
+        let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
 
@@ -105,11 +101,13 @@ mod tests {
         assert_eq!(door.users, ["local0", "local1"]);
         use std::os::unix::fs::PermissionsExt;
         assert_eq!(std::fs::metadata(&door.dir).unwrap().permissions().mode() & 0o777, 0o700);
-        assert_eq!(Credential::read(&door.local[1]).unwrap().user, "local1");
-        let dir = door.dir.clone();
+        assert_eq!(door.local[1].user, "local1");
+        assert_eq!(credentials::read_dictionary(&door.dictionary).unwrap()[..], door.local[..]);
         door.opened();
-        assert!(!door.dictionary.exists());
-        drop(door);
+        assert!(!door.dir.exists(), "the dictionary outlived the session's opening");
+        let unopened = Door::new(1, None).unwrap();
+        let dir = unopened.dir.clone();
+        drop(unopened);
         assert!(!dir.exists(), "the door's directory outlived it");
 
         let remote = std::env::temp_dir().join(format!("aerl-door-test-{}.dict", std::process::id()));

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
-use crate::runtime::door::Door;
+use aerl_worker::credentials::Credential;
 
 /// The `aerl-worker` binary: `$AERL_WORKER_BIN`, or the one next to this executable.
 pub fn worker_binary() -> anyhow::Result<PathBuf> {
@@ -34,29 +34,28 @@ pub fn fitting() -> usize {
 /// Worker processes owned by the learner.
 pub struct LocalWorkers {
     children: Vec<Child>,
-    /// Their credentials, kept on disk while they run (dropped after them).
-    _door: Option<Door>,
 }
 
 impl LocalWorkers {
     /// Starts `n` workers of one slot each, connected to `endpoint`, logging to
-    /// `log_dir/worker-K.log`; worker K presents `door`'s K-th local credential, if there is a door.
+    /// `log_dir/worker-K.log`; worker K presents `credentials[K]` (handed on its standard input,
+    /// never on disk), if there are credentials.
     pub fn spawn(
         n: usize,
         endpoint: &str,
         assets: &Path,
         log_dir: &Path,
         extra_args: &[String],
-        door: Option<Door>,
+        credentials: &[Credential],
     ) -> anyhow::Result<Self> {
         let bin = worker_binary()?;
         std::fs::create_dir_all(log_dir).with_context(|| format!("cannot create {}", log_dir.display()))?;
-        let credentials: Vec<PathBuf> = door.as_ref().map_or_else(Vec::new, |d| d.local.clone());
         anyhow::ensure!(
-            door.is_none() || credentials.len() == n,
-            "the door holds no credential for every local worker"
+            credentials.is_empty() || credentials.len() == n,
+            "{} credentials for {n} local workers",
+            credentials.len()
         );
-        let mut workers = LocalWorkers { children: Vec::with_capacity(n), _door: door };
+        let mut workers = LocalWorkers { children: Vec::with_capacity(n) };
         for k in 0..n {
             let log_path = log_dir.join(format!("worker-{k}.log"));
             let log = File::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
@@ -64,8 +63,8 @@ impl LocalWorkers {
             cmd.args(["--connect", endpoint, "--slots", "1", "--assets"])
                 .arg(assets)
                 .args(extra_args)
-                .args(credentials.get(k).map(|c| ["--credentials".as_ref(), c.as_os_str()]).into_iter().flatten())
-                .stdin(Stdio::null())
+                .args(credentials.get(k).map(|_| ["--credentials", "-"]).into_iter().flatten())
+                .stdin(if credentials.is_empty() { Stdio::null() } else { Stdio::piped() })
                 .stdout(log.try_clone()?)
                 .stderr(log);
             // SAFETY: prctl is async-signal-safe; it only asks for SIGTERM when the parent dies.
@@ -76,7 +75,14 @@ impl LocalWorkers {
                     Ok(())
                 });
             }
-            let child = cmd.spawn().with_context(|| format!("cannot start {}", bin.display()))?;
+            let mut child = cmd.spawn().with_context(|| format!("cannot start {}", bin.display()))?;
+            if let (Some(c), Some(mut stdin)) = (credentials.get(k), child.stdin.take()) {
+                // The worker reads to the end: dropping the pipe here closes it.
+                use std::io::Write;
+                stdin
+                    .write_all(format!("{}\n", c.line()).as_bytes())
+                    .context("cannot hand a local worker its credential")?;
+            }
             workers.children.push(child);
         }
         Ok(workers)
