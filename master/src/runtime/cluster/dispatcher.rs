@@ -32,10 +32,7 @@ use zenoh::{Session, Wait};
 use crate::runtime::evaluator::WireCounters;
 
 use super::verify::{self, VOUCH_AFTER, Verdict};
-use super::{Event, MAX_STRIKES_IN_ROW, MAX_TIMEOUTS_IN_ROW, MAX_TRIES, Shared};
-
-/// One of the rejection counters.
-type Counter = fn(&mut WireCounters) -> &mut u64;
+use super::{Counter, Event, MAX_STRIKES_IN_ROW, MAX_TIMEOUTS_IN_ROW, MAX_TRIES, Shared};
 
 /// A worker the dispatcher may hand tasks to.
 struct Worker {
@@ -174,14 +171,10 @@ impl Dispatcher {
         f(&mut self.shared.counters.lock().unwrap());
     }
 
-    /// Counts one rejected message on `counter`; returns the count where the message is to be
-    /// logged: the 1st, 2nd, 4th, 8th, ... of its kind, so that a client flooding the learner
-    /// with bad messages cannot flood its log (the metrics count every one).
+    /// Counts one rejected message on `counter` (see [`Shared::reject`]; its bytes are counted
+    /// on receipt).
     fn reject(&self, counter: Counter) -> Option<u64> {
-        let mut c = self.shared.counters.lock().unwrap();
-        let n = counter(&mut c);
-        *n += 1;
-        n.is_power_of_two().then_some(*n)
+        self.shared.reject(counter, 0)
     }
 
     fn update_slots(&self) {
@@ -318,6 +311,12 @@ impl Dispatcher {
 
     /// Forgets the tasks of `batch` (their late results count as duplicates).
     fn on_cancel(&mut self, batch: u64) {
+        self.forget(batch);
+    }
+
+    /// Forgets `batch`: its tasks, pending or answered, no longer read their blobs nor hold a
+    /// worker's slot. Returns its state, if it was still collected.
+    fn forget(&mut self, batch: u64) -> Option<BatchState> {
         let ids: Vec<u64> = self.tasks.iter().filter(|(_, p)| p.batch == batch).map(|(&id, _)| id).collect();
         for id in ids {
             let p = self.tasks.remove(&id).unwrap();
@@ -331,7 +330,7 @@ impl Dispatcher {
             let (_, p) = self.accepted.remove(&id).unwrap();
             self.release_blobs(&p.spec);
         }
-        self.batches.remove(&batch);
+        self.batches.remove(&batch)
     }
 
     fn on_result(&mut self, key: &str, bytes: &[u8]) {
@@ -514,14 +513,7 @@ impl Dispatcher {
         b.left -= 1;
         let (batch, done) = (p.batch, b.left == 0);
         self.accepted.insert(id, (worker, p));
-        if done {
-            let b = self.batches.remove(&batch).unwrap();
-            let ids: Vec<u64> =
-                self.accepted.iter().filter(|(_, (_, p))| p.batch == batch).map(|(&id, _)| id).collect();
-            for id in ids {
-                let (_, p) = self.accepted.remove(&id).unwrap();
-                self.release_blobs(&p.spec);
-            }
+        if done && let Some(b) = self.forget(batch) {
             let _ = b.done.send(Ok(b.results.into_iter().map(|r| r.expect("every result is in")).collect()));
         }
     }
@@ -554,20 +546,7 @@ impl Dispatcher {
 
     /// Fails `batch` with `msg` (and the run with it), forgetting its tasks.
     fn fail_batch(&mut self, batch: u64, msg: String) {
-        let ids: Vec<u64> = self.tasks.iter().filter(|(_, p)| p.batch == batch).map(|(&id, _)| id).collect();
-        for id in ids {
-            let p = self.tasks.remove(&id).unwrap();
-            self.release_blobs(&p.spec);
-            for w in self.workers.values_mut() {
-                w.running.remove(&id);
-            }
-        }
-        let done: Vec<u64> = self.accepted.iter().filter(|(_, (_, p))| p.batch == batch).map(|(&id, _)| id).collect();
-        for id in done {
-            let (_, p) = self.accepted.remove(&id).unwrap();
-            self.release_blobs(&p.spec);
-        }
-        if let Some(b) = self.batches.remove(&batch) {
+        if let Some(b) = self.forget(batch) {
             let _ = b.done.send(Err(anyhow::anyhow!(msg)));
         }
     }

@@ -81,6 +81,22 @@ struct Shared {
     caught: Mutex<Vec<String>>,
 }
 
+/// One of the wire counters of a rejected or dropped message.
+type Counter = fn(&mut WireCounters) -> &mut u64;
+
+impl Shared {
+    /// Counts one rejected (or dropped) message of `len` bytes on `counter`; returns the count
+    /// where the message is to be logged: the 1st, 2nd, 4th, 8th, ... of its kind, so that a
+    /// client flooding the learner cannot flood its log (the metrics count every one).
+    fn reject(&self, counter: Counter, len: usize) -> Option<u64> {
+        let mut c = self.counters.lock().unwrap();
+        c.bytes_in += len as u64;
+        let n = counter(&mut c);
+        *n += 1;
+        n.is_power_of_two().then_some(*n)
+    }
+}
+
 /// Encoded blobs of the tasks in flight, with the number of unfinished tasks reading each; the
 /// last [`BlobStore::RETIRED`] blobs no task reads any more stay served too, because the next
 /// generation's recipes read them again (its elites were built on them) and a worker that has
@@ -141,8 +157,6 @@ pub struct Cluster {
     shared: Arc<Shared>,
     dispatcher: Option<JoinHandle<()>>,
     _blob_server: zenoh::query::Queryable<()>,
-    /// Whether dropping this evaluator closes the session.
-    owns_session: bool,
     /// The MJCF assets, for the episodes the learner runs itself when it stops with no worker.
     assets: Option<PathBuf>,
     /// Since when the learner has been told to stop with no worker connected.
@@ -201,22 +215,23 @@ impl Cluster {
                 // number of bytes, whatever a client sends.
                 let len = s.payload().len();
                 if len > messages::MAX_RESULT_BYTES {
-                    let mut c = sh.counters.lock().unwrap();
-                    c.bytes_in += len as u64;
-                    c.rejected_oversized += 1;
-                    warn!(key = s.key_expr().as_str(), len, "rejected an oversized result message");
+                    if let Some(n) = sh.reject(|c| &mut c.rejected_oversized, len) {
+                        warn!(
+                            key = s.key_expr().as_str(),
+                            len,
+                            of_this_kind = n,
+                            "rejected an oversized result message"
+                        );
+                    }
                     return;
                 }
                 let cost = len.max(INBOX_MIN_COST);
                 let queued = sh.inbox_bytes.fetch_add(cost, std::sync::atomic::Ordering::AcqRel);
                 if queued + cost > INBOX_BYTES {
                     sh.inbox_bytes.fetch_sub(cost, std::sync::atomic::Ordering::AcqRel);
-                    let mut c = sh.counters.lock().unwrap();
-                    c.bytes_in += len as u64;
-                    c.dropped_inbox += 1;
-                    if c.dropped_inbox.is_power_of_two() {
+                    if let Some(n) = sh.reject(|c| &mut c.dropped_inbox, len) {
                         warn!(
-                            dropped = c.dropped_inbox,
+                            dropped = n,
                             "the result inbox is full: dropping results (their tasks time out and go out again)"
                         );
                     }
@@ -260,7 +275,6 @@ impl Cluster {
             shared,
             dispatcher: Some(dispatcher),
             _blob_server: blob_server,
-            owns_session: false,
             assets,
             alone_since: None,
             waiting: HashMap::new(),
@@ -397,9 +411,6 @@ impl Drop for Cluster {
             let _ = d.join();
         }
         self._subscribers.clear();
-        if self.owns_session {
-            let _ = self.session.close().wait();
-        }
     }
 }
 
