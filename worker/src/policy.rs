@@ -72,9 +72,13 @@ impl Dense {
             // (`Simd::available`); the slices have the lengths the kernels read.
             #[cfg(target_arch = "x86_64")]
             match (simd, b) {
+                // SAFETY: AVX-512F was detected (the match's `simd`).
                 (Simd::Avx512, 128) => unsafe { kernel_avx512::<8>(x, wb, acc) },
+                // SAFETY: as above.
                 (Simd::Avx512, 64) => unsafe { kernel_avx512::<4>(x, wb, acc) },
+                // SAFETY: AVX2 and FMA were detected.
                 (Simd::Avx2, 64) => unsafe { kernel_avx2::<8>(x, wb, acc) },
+                // SAFETY: AVX2 and FMA were detected (`Simd::Avx512` only with both).
                 (Simd::Avx512 | Simd::Avx2, _) => unsafe { kernel_avx2::<1>(x, wb, acc) },
                 (Simd::Portable, _) => kernel_portable(x, wb, acc),
             }
@@ -157,7 +161,7 @@ pub enum Simd {
 
 impl Simd {
     /// The one rollouts use on this CPU: AVX2 where present, even beside AVX-512. Measured with
-    /// `scripts/bench-rollout.sh` on a 2-core AVX-512 Xeon, the AVX-512 path made every task's
+    /// `scripts/bench.sh rollout` on a 2-core AVX-512 Xeon, the AVX-512 path made every task's
     /// rollout 3-5% slower: the forward is bound by loading its weights (a quarter of a megabyte
     /// for the paper's network), not by arithmetic, and 512-bit instructions lower the clock
     /// the physics then runs at. Only a path whose every feature this CPU reports is chosen
@@ -172,10 +176,12 @@ impl Simd {
         let mut all = Vec::new();
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            // The AVX-512 path runs the AVX2 kernel at the widths its own does not cover.
+            let avx2 = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+            if avx2 && std::arch::is_x86_feature_detected!("avx512f") {
                 all.push(Simd::Avx512);
             }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            if avx2 {
                 all.push(Simd::Avx2);
             }
         }

@@ -2,7 +2,7 @@
 //! 1e-8, no weight decay): one step's constants ([`AdamStep`]), its elementwise arithmetic
 //! (`adam_values`, for the baseline vector unit and AVX2, the same bits), and [`Adam`], the
 //! optimizer of a vector on the host: the ES mean's (ascent) and SAC's temperature. SAC's
-//! networks step their flat tensors with the same arithmetic (`sac::networks::FlatAdam`).
+//! networks step their flat tensors with the same arithmetic (`sac::flat_adam::FlatAdam`).
 
 /// `beta_1`, the first moment's decay.
 pub const BETA1: f64 = 0.9;
@@ -34,38 +34,33 @@ impl AdamStep {
         [b1, b2, self.step as f32, (1.0 / self.sqrt_bc2) as f32, EPS as f32]
     }
 
-    /// The step on slices of one length (parameters, moments, gradient), then the Polyak update
-    /// of `target` by `tau` where given: by AVX2 where the CPU has it, else by the baseline's
-    /// vector unit, the same bits.
-    pub fn apply(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
+    /// The step on slices of one length (parameters, moments, gradient): by AVX2 where the CPU
+    /// has it, else by the baseline's vector unit, the same bits.
+    pub fn apply(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
         let n = p.len();
         assert!(m.len() == n && v.len() == n && g.len() == n, "Adam: moments and gradient of the parameters' length");
-        assert!(target.as_ref().is_none_or(|(t, _)| t.len() == n), "Adam: a target of the parameters' length");
         let c = self.values();
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: this CPU has AVX2.
-            return unsafe { adam_values_avx2(c, p, m, v, g, target) };
+            return unsafe { adam_values_avx2(c, p, m, v, g) };
         }
-        adam_values(c, p, m, v, g, target)
+        adam_values(c, p, m, v, g)
     }
 }
 
 /// Adam's arithmetic, elementwise in f32 (`c` = [`AdamStep::values`]): `m = b1 m + (1 - b1) g`
 /// and `v = b2 v + (1 - b2) g^2` (as lerps towards `g` and `g^2`, as PyTorch writes them), then
-/// `p -= step m / (sqrt(v) / sqrt_bc2 + eps)`; then `target += tau (p - target)`. Any split of
+/// `p -= step m / (sqrt(v) / sqrt_bc2 + eps)`. Any split of
 /// the values gives the same bits. Written once, compiled for the baseline vector unit and for
 /// AVX2 ([`adam_values_avx2`]): the same operations in the same order (no fused multiply-add).
 #[inline(always)]
-fn adam_values(c: [f32; 5], p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
+fn adam_values(c: [f32; 5], p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
     let [b1, b2, step, inv_sqrt_bc2, eps] = c;
     for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
         *m += b1 * (g - *m);
         *v += b2 * (g * g - *v);
         *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
-    }
-    if let Some((target, tau)) = target {
-        target.iter_mut().zip(p.iter()).for_each(|(t, &p)| *t += tau * (p - *t));
     }
 }
 
@@ -75,15 +70,16 @@ fn adam_values(c: [f32; 5], p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f3
 /// The CPU has AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn adam_values_avx2(
-    c: [f32; 5],
-    p: &mut [f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    g: &[f32],
-    target: Option<(&mut [f32], f32)>,
-) {
-    adam_values(c, p, m, v, g, target)
+unsafe fn adam_values_avx2(c: [f32; 5], p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+    adam_values(c, p, m, v, g)
+}
+
+/// Moments and step count of an Adam.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AdamState {
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+    pub t: u64,
 }
 
 /// Adam over a vector on the host, its state in the open so that checkpoints hold it.
@@ -108,7 +104,7 @@ impl Adam {
     pub fn descend(&mut self, theta: &mut [f32], grad: &[f32]) {
         assert!(theta.len() == self.m.len() && grad.len() == self.m.len(), "Adam: dimension mismatch");
         self.t += 1;
-        AdamStep::nth(self.lr, self.t).apply(theta, &mut self.m, &mut self.v, grad, None);
+        AdamStep::nth(self.lr, self.t).apply(theta, &mut self.m, &mut self.v, grad);
     }
 
     /// One step of gradient ascent along `grad`: descent on `-grad` (IEEE negation is exact, so
@@ -146,13 +142,13 @@ mod tests {
     fn the_vector_paths_give_the_same_bits() {
         let mut rng = aerl_proto::noise::NoiseRng::new(5);
         let mut draw = |n: usize| (0..n).map(|_| rng.standard_normal() as f32).collect::<Vec<f32>>();
-        let (p, m, g, t) = (draw(1003), draw(1003), draw(1003), draw(1003));
+        let (p, m, g) = (draw(1003), draw(1003), draw(1003));
         let v: Vec<f32> = draw(1003).iter().map(|x| x * x).collect();
         let c = AdamStep::nth(3e-4, 7).values();
-        let (mut p1, mut m1, mut v1, mut t1) = (p.clone(), m.clone(), v.clone(), t.clone());
-        adam_values(c, &mut p1, &mut m1, &mut v1, &g, Some((&mut t1, 0.005)));
-        let (mut p2, mut m2, mut v2, mut t2) = (p, m, v, t);
-        AdamStep::nth(3e-4, 7).apply(&mut p2, &mut m2, &mut v2, &g, Some((&mut t2, 0.005)));
-        assert_eq!((p1, m1, v1, t1), (p2, m2, v2, t2));
+        let (mut p1, mut m1, mut v1) = (p.clone(), m.clone(), v.clone());
+        adam_values(c, &mut p1, &mut m1, &mut v1, &g);
+        let (mut p2, mut m2, mut v2) = (p, m, v);
+        AdamStep::nth(3e-4, 7).apply(&mut p2, &mut m2, &mut v2, &g);
+        assert_eq!((p1, m1, v1), (p2, m2, v2));
     }
 }

@@ -2,13 +2,13 @@
 //! torch forms cost their dispatch more than their arithmetic (at `[256, 6]` and `[256, 256]`),
 //! the tensors' values as slices, and the split of a batch's rows between the update's two
 //! threads. Each kernel's torch twin, the readable form of the same math that the tests check
-//! it against, sits beside the caller that chooses between them (`losses`, `networks`).
+//! it against, sits beside the caller that chooses between them (`loss_gradients`, `networks`).
 //!
 //! # Safety
 //!
 //! The SAC learner's unsafe primitives are in this file: the tensor views ([`values`],
 //! [`values_mut`]) and the row split ([`SideRows`]). Every `unsafe` block elsewhere in the module
-//! calls one of them (or `networks::FlatAdam::apply`, built on them) and names the rule below
+//! calls one of them (or `flat_adam::FlatAdam::apply`, built on them) and names the rule below
 //! that it keeps.
 //!
 //! 1. **Reading a tensor** ([`values`]): no thread writes the values while the slice lives. In an
@@ -21,8 +21,8 @@
 //! 3. **New outputs** are [`Fresh`]: the only handle on their storage, so that writing them needs
 //!    no promise; outputs that both threads fill are split by a [`RowPartition`], whose sides
 //!    are disjoint by construction, into two [`SideRows`] that each write only their own rows.
-//!    Their values are uninitialised until written, and the kernels only write them (assigning
-//!    an `f32` reads nothing): no value is read before it is written.
+//!    They are zeroed when made, so no slice ever covers uninitialised memory, and the kernels
+//!    write every value before anything reads it.
 //!
 //! Miri runs the slice kernels and the row split (`cargo +nightly miri test -p aerl-master --lib
 //! sac::tests::miri`, through `scripts/miri.sh`), on buffers of its own. It cannot run the
@@ -79,9 +79,10 @@ pub unsafe fn values_mut(t: &mut Tensor) -> &mut [f32] {
 pub struct Fresh(Tensor);
 
 impl Fresh {
-    /// An uninitialised tensor of `shape` (every value is written before it is read).
+    /// A tensor of `shape`, zeroed (so that no slice ever covers uninitialised values; the
+    /// kernels write every value before anything reads it).
     pub fn new(shape: &[i64]) -> Self {
-        Fresh(Tensor::empty(shape, (Kind::Float, Device::Cpu)))
+        Fresh(Tensor::zeros(shape, (Kind::Float, Device::Cpu)))
     }
 
     /// Its values.
@@ -123,7 +124,8 @@ impl RowPartition {
     /// only its own side's rows, and [`SideRows::reunite`] gives the tensor back once both are
     /// done. Until then no other handle on it exists.
     pub fn outputs(&self, width: usize) -> [SideRows<Tensor>; 2] {
-        let tensor = Tensor::empty([self.rows as i64, width as i64], (Kind::Float, Device::Cpu));
+        // Zeroed, as a `Fresh` is.
+        let tensor = Tensor::zeros([self.rows as i64, width as i64], (Kind::Float, Device::Cpu));
         let ptr = tensor.data_ptr() as *mut f32;
         // SAFETY: the new tensor holds `n * width` values, kept alive by its handles, which only
         // the two sides hold until they are reunited.
@@ -411,9 +413,20 @@ pub fn clipped_q(q0: &[f32], q1: &[f32], logp: &[f32], alpha: f64) -> (f64, f64,
     (loss, logp_sum, RowPartition::by(q0.len(), |b| q0[b] > q1[b]))
 }
 
+/// What the soft target reads per row: the minibatch's reward `r` and `terminated` flag `d`,
+/// the two target critics' `q` at `(s', a')` and `logp = log pi(a'|s')`.
+pub struct SoftTargetRows<'a> {
+    pub reward: &'a [f32],
+    pub terminated: &'a [f32],
+    pub q0: &'a [f32],
+    pub q1: &'a [f32],
+    pub logp: &'a [f32],
+}
+
 /// `y = r + gamma (1 - d) (min(q0, q1) - alpha logp)` per row, in f32 and torch's order of
 /// operations; a NaN in either `q` stays a NaN.
-pub fn soft_target([r, d, q0, q1, logp]: [&[f32]; 5], gamma: f32, alpha: f32, y: &mut [f32]) {
+pub fn soft_target(x: SoftTargetRows<'_>, gamma: f32, alpha: f32, y: &mut [f32]) {
+    let SoftTargetRows { reward: r, terminated: d, q0, q1, logp } = x;
     for b in 0..y.len() {
         let q = if q1[b] < q0[b] || q1[b].is_nan() { q1[b] } else { q0[b] };
         y[b] = r[b] + (1.0 - d[b]) * gamma * (q - logp[b] * alpha);

@@ -5,12 +5,17 @@
 //!
 //! | step | what | where |
 //! | --- | --- | --- |
-//! | 1 | `a' ~ pi(s')`, `a ~ pi(s)`: reparameterised tanh-Gaussian samples | [`losses::Squashed`] |
-//! | 2 | soft target `y = r + gamma (1 - d) (min_j Q'_j(s', a') - alpha log pi(a'|s'))` | `Sac::target_value`, [`losses::soft_target`] |
-//! | 3 | critics: minimise `1/2 sum_j E[(Q_j(s, a) - y)^2]`; Adam; Polyak `Q' <- (1 - tau) Q' + tau Q` | `Sac::critic_step` |
-//! | 4 | actor: minimise `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` (Eq. 9) | `Sac::actor_gradient`, [`losses::ClippedQ`] |
-//! | 4' | `D = kappa ||phi_RL - phi_best||_1` (Eq. 7) or `_2` (Eq. 8); gradient Eq. 11 / 12 | [`losses::direction_and_gradient`] |
-//! | 5 | temperature: minimise `-log_alpha E[log pi + target entropy]` | [`Sac::update`] |
+//! | 1 | `a' ~ pi(s')`, `a ~ pi(s)`: reparameterised tanh-Gaussian samples | [`loss_gradients::Squashed`] |
+//! | 2 | soft target `y = r + gamma (1 - d) (min_j Q'_j(s', a') - alpha log pi(a'|s'))` | `Sac::target_value`, [`loss_gradients::soft_target`] |
+//! | 3 | critics: minimise `1/2 sum_j E[(Q_j(s, a) - y)^2]`; Adam | `Sac::critic_step` |
+//! | 4 | Polyak: `Q'_j <- (1 - tau) Q'_j + tau Q_j` | `Sac::polyak_step` |
+//! | 5 | actor: minimise `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` (Eq. 9) | `Sac::actor_gradient`, [`loss_gradients::ClippedQ`] |
+//! | 5' | `D = kappa ||phi_RL - phi_best||_1` (Eq. 7) or `_2` (Eq. 8); gradient Eq. 11 / 12 | [`loss_gradients::direction_and_gradient`] |
+//! | 6 | temperature: minimise `-log_alpha E[log pi + target entropy]` | [`Sac::update`] |
+//!
+//! That is CleanRL's `sac_continuous_action.py` order with its Polyak step moved up from the
+//! end (it touches neither the actor nor the temperature, so nothing else changes), and SB3's
+//! choices where the two differ ([`reference`](mod@reference) lists them).
 //!
 //! The gradients are written out by hand, the chain rule layer by layer (no autograd graph):
 //! only the products the chain rule needs (the actor loss takes `dQ/da` through the critics, not
@@ -21,8 +26,9 @@
 //! threads ([`threads`]); elsewhere (CUDA) everything is torch operations. Checkpoints:
 //! [`state`].
 
+pub mod flat_adam;
 pub mod kernels;
-pub mod losses;
+pub mod loss_gradients;
 pub mod networks;
 pub mod reference;
 pub mod state;
@@ -34,16 +40,17 @@ use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use tch::{Device, Kind, Tensor};
 
-use self::losses::{ClippedQ, HeadGradients, Squashed, direction_and_gradient, scatter_rows, soft_target};
+use self::flat_adam::{AdamViews, CriticBlock, FlatAdam, polyak};
+use self::loss_gradients::{ClippedQ, HeadGradients, Squashed, direction_and_gradient, scatter_rows, soft_target};
 use self::networks::{
-    ActorPass, Critic, CriticBlock, CriticPass, FlatAdam, Params, actor_pass, handles, initial_values, relu_backward,
-    to_vec,
+    ActorPass, Critic, CriticPass, Params, actor_pass, handles, initial_values, relu_backward, to_vec,
 };
 use self::threads::{Helper, join};
 use crate::algo::adam::{Adam, AdamStep};
 use crate::learner::LearnerDevice;
 
-pub use self::state::{AdamState, SacState};
+pub use self::state::SacState;
+pub use crate::algo::adam::AdamState;
 
 /// Which norm the policy direction uses (Eq. 7 or Eq. 8), or none.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -79,6 +86,13 @@ pub struct Minibatch {
     pub reward: Tensor,
     pub next_obs: Tensor,
     pub terminated: Tensor,
+}
+
+/// The actor's sampling noise `eps ~ N(0, I)` of one update, `[B, |A|]` each on the learner's
+/// device: at `s'` (for the soft target) and at `s` (for the actor's and temperature's losses).
+pub struct SampleNoise {
+    pub next: Tensor,
+    pub now: Tensor,
 }
 
 /// Losses and temperature of one update, for the metrics.
@@ -150,12 +164,9 @@ impl Sac {
         let targets = [0, 1].map(|j| Critic::new(&target.views, &[], j));
         let critic_opt = FlatAdam::new(&critic.flat, params.lr);
         let len = networks::one_critic_len(&layout) as i64;
-        let blocks = [0, 1].map(|j| {
-            let view = |t: &Tensor| t.narrow(0, j * len, len);
-            CriticBlock {
-                adam: [&critic.flat, &critic_opt.m, &critic_opt.v, &critic.grad].map(view),
-                target: view(&target.flat),
-            }
+        let blocks = [0, 1].map(|j| CriticBlock {
+            adam: AdamViews::range(&critic.flat, &critic_opt, &critic.grad, j * len, len),
+            target: target.flat.narrow(0, j * len, len),
         });
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let wide = layout.hidden[0] * layout.hidden[1] >= Helper::MIN_WIDTHS;
@@ -215,14 +226,22 @@ impl Sac {
         Tensor::from_slice(&eps).view([rows, self.layout.act_dim as i64]).to_device(self.device)
     }
 
-    /// One SAC update on `batch` (steps 1-5 of the module's table). With `best = Some(phi_best)`
+    /// One SAC update on `batch` (steps 1-6 of the module's table). With `best = Some(phi_best)`
     /// the actor loss gets the policy direction `D(phi_RL, phi_best)` (Eq. 9) over the
     /// individual part of the actor.
     pub fn update(&mut self, batch: &Minibatch, best: Option<&Tensor>) -> UpdateStats {
         let rows = batch.obs.size()[0];
+        let (next, now) = (self.draw_eps(rows), self.draw_eps(rows));
+        self.update_with_noise(batch, best, &SampleNoise { next, now })
+    }
+
+    /// [`Sac::update`] with the actor's sampling noise given instead of drawn from the learner's
+    /// stream (which it leaves as it is): for checking the update step for step against another
+    /// implementation's on the same draws.
+    pub fn update_with_noise(&mut self, batch: &Minibatch, best: Option<&Tensor>, noise: &SampleNoise) -> UpdateStats {
         // The temperature of this update, before its own step.
         let alpha = self.alpha();
-        let (eps_next, eps) = (self.draw_eps(rows), self.draw_eps(rows));
+        let (eps_next, eps) = (noise.next.shallow_clone(), &noise.now);
         // 1. The actor on s' (for the target) and on s (for its own loss): both before this update.
         let (views, next_obs) = (handles(&self.actor.views), batch.next_obs.shallow_clone());
         let squash_epsilon = self.params.squash_epsilon;
@@ -230,7 +249,7 @@ impl Sac {
             self.helper.as_ref(),
             || {
                 let p = actor_pass(&self.actor.views, &batch.obs);
-                let s = Squashed::new(&p.mean, &p.log_std, &eps, squash_epsilon);
+                let s = Squashed::new(&p.mean, &p.log_std, eps, squash_epsilon);
                 (p, s)
             },
             move || {
@@ -238,14 +257,19 @@ impl Sac {
                 Squashed::new(&p.mean, &p.log_std, &eps_next, squash_epsilon)
             },
         );
-        // 2, 3. The critics' target, then their step.
+        // 2. The soft target y, through the target critics.
         let y = self.target_value(batch, alpha, &next);
+        // 3. The critics' step (and their forwards at (s, a_pi), for the actor's loss).
         let step = self.critic_opt.next_step();
         let (critic_loss, at_pi) = self.critic_step(batch, &y, &now.1.a, step);
-        // 4. The actor's gradient through the stepped critics, then its step.
+        // 4. The Polyak step of the target critics.
+        self.polyak_step();
+        // 5. The actor's gradient through the stepped critics, then its step.
         let actor = self.actor_gradient(batch, alpha, &now.0, &now.1, at_pi, best);
-        self.actor_opt.step(&self.actor.flat, &self.actor.grad, self.helper.as_ref());
-        // 5. Temperature: minimise -log_alpha (log pi + target entropy), whose gradient in
+        // SAFETY: the actor's parameters, gradient and moments are tensors of their own, and no
+        // other thread touches them during the step.
+        unsafe { self.actor_opt.step(&self.actor.flat, &self.actor.grad, self.helper.as_ref()) };
+        // 6. Temperature: minimise -log_alpha (log pi + target entropy), whose gradient in
         // log_alpha is -(E[log pi] + target entropy).
         let log_alpha = self.log_alpha as f64;
         let alpha_grad = -(actor.logp_mean + self.target_entropy);
@@ -270,10 +294,9 @@ impl Sac {
     }
 
     /// Step 3, one critic per thread: critic `j`'s half of the critic loss `1/2 sum_j E[(Q_j(s,
-    /// a) - y)^2]` and its gradient (into `critic.grad`), its Adam step `step`, the Polyak update
-    /// of its target `Q'_j <- (1 - tau) Q'_j + tau Q_j`, and then its forward at `(s, a_pi)` for
-    /// the actor's loss (which SAC takes through the stepped critics). Returns the critic loss
-    /// and both forwards.
+    /// a) - y)^2]` and its gradient (into `critic.grad`), its Adam step `step`, and then its
+    /// forward at `(s, a_pi)` for the actor's loss (which SAC takes through the stepped
+    /// critics). Returns the critic loss and both forwards.
     fn critic_step(
         &self,
         batch: &Minibatch,
@@ -282,14 +305,12 @@ impl Sac {
         step: AdamStep,
     ) -> (f64, [(Tensor, CriticPass); 2]) {
         let (x, x_pi) = (Tensor::cat(&[&batch.obs, &batch.act], 1), Tensor::cat(&[&batch.obs, a_pi], 1));
-        let tau = self.params.tau;
         let half = move |critic: &Critic, block: &CriticBlock, x: &Tensor, y: &Tensor, x_pi: &Tensor| {
             let loss = critic.fit(x, y);
-            let CriticBlock { adam, target } = block.handle();
-            // SAFETY (kernels, rule 2): this critic's block is touched by this thread alone (the
-            // other thread steps the other critic's block), and nothing else reads these values
-            // until the join.
-            unsafe { FlatAdam::apply(step, adam, Some((target, tau))) };
+            // SAFETY: kernels' rule 2: this critic's block of parameters, moments and gradient
+            // (distinct tensors) is touched by this thread alone (the other thread steps the
+            // other critic's block), and nothing else reads these values until the join.
+            unsafe { FlatAdam::apply(step, block.adam.handle()) };
             (loss, critic.forward(x_pi))
         };
         let (critic, block, xc, yc, x_pic) = (
@@ -307,7 +328,22 @@ impl Sac {
         (l0 + l1, [f0, f1])
     }
 
-    /// Step 4: the actor loss `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` with
+    /// Step 4, one critic per thread: the Polyak step of its target, `Q'_j <- (1 - tau) Q'_j +
+    /// tau Q_j`, towards the critic as its step left it.
+    fn polyak_step(&self) {
+        let tau = self.params.tau;
+        let (target, critic) = (self.blocks[1].target.shallow_clone(), self.blocks[1].adam.param.shallow_clone());
+        let first = &self.blocks[0];
+        // SAFETY: kernels' rule 2: each thread writes its own critic's block of the target (a
+        // tensor apart from the critic's), and nothing else touches either until the join.
+        join(
+            self.helper.as_ref(),
+            || unsafe { polyak(first.target.shallow_clone(), &first.adam.param, tau) },
+            move || unsafe { polyak(target, &critic, tau) },
+        );
+    }
+
+    /// Step 5: the actor loss `E[alpha log pi(a|s) - min_j Q_j(s, a)] + D(phi_RL, phi_best)` with
     /// the actor's pass `pass` on `s`, its sample `s` and the critics' forwards at it `at_pi`,
     /// and its gradient in the actor's parameters, written into `actor.grad`. The critics are
     /// constants here: only `dQ/da` is taken through them, each row through its minimum critic
@@ -335,7 +371,8 @@ impl Sac {
         let ((), direction) = join(
             self.helper.as_ref(),
             || {
-                let dz1 = relu_backward(dz2.mm(&pa[2]), &pass.h1);
+                // SAFETY: the product is a new tensor; the pass is this update's, written by nobody.
+                let dz1 = unsafe { relu_backward(dz2.mm(&pa[2]), &pass.h1) };
                 let _ = dz1.tr().mm_out(&ga[0], &batch.obs);
                 let _ = dz1.sum_intlist_out(&ga[1], 0, false, Kind::Float);
             },
@@ -398,7 +435,9 @@ impl Sac {
         let da = scatter_rows(&s.a, minimum, [&da0, &da1]);
         let (du, dlog_std) = s.backward(&da, c_pi);
         // dx = dz W through both heads (one product).
-        let dz2 = relu_backward(Tensor::cat(&[&du, &dlog_std], 1).mm(&Tensor::cat(&[&pa[4], &pa[6]], 0)), &pass.h2);
+        let dx = Tensor::cat(&[&du, &dlog_std], 1).mm(&Tensor::cat(&[&pa[4], &pa[6]], 0));
+        // SAFETY: the product is a new tensor; the pass is this update's, written by nobody.
+        let dz2 = unsafe { relu_backward(dx, &pass.h2) };
         (du, dlog_std, dz2)
     }
 

@@ -2,16 +2,14 @@
 //! proto's layout (`fc1, fc2, mean, log_std`, `nn.Linear` order, so an individual is its first
 //! `individual_len` values), the twin critics in blocks (critic 0's layers, then critic 1's, so
 //! that each critic's Adam step and Polyak update is one range; checkpoints keep the fused order,
-//! see [`reorder_critic`]), the layers' forward and backward, the init, and the Adam step of a
-//! flat tensor.
+//! see [`reorder_critic`]), the layers' forward and backward, and the init. Their optimizer:
+//! [`super::flat_adam`].
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use tch::{Device, Kind, Tensor};
 
 use super::kernels::{self, Fresh, on_cpu};
-use super::threads::{Helper, join};
-use crate::algo::adam::AdamStep;
 
 /// Shapes of each critic of the twin pair: per layer `(inputs, outputs)`.
 pub fn critic_layers(layout: &PolicyLayout) -> [(usize, usize); 3] {
@@ -177,20 +175,22 @@ pub fn linear_relu(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
         return h;
     }
     let mut h = x.mm(w);
-    // SAFETY (kernels, rules 1 and 2): `h` is the product just made, no other handle has it;
+    // SAFETY: kernels' rules 1 and 2: `h` is the product just made, no other handle has it;
     // `b` is a parameter, which no thread writes during a forward.
     kernels::bias_relu(unsafe { kernels::values_mut(&mut h) }, unsafe { kernels::values(b) });
     h
 }
 
-/// `dL/dz = dL/dh [h > 0]` through `h = relu(z)`: on the CPU in place over `dh` (a new tensor of
-/// the caller's), else by torch.
-pub fn relu_backward(mut dh: Tensor, h: &Tensor) -> Tensor {
+/// `dL/dz = dL/dh [h > 0]` through `h = relu(z)`: on the CPU in place over `dh`, else by torch.
+///
+/// # Safety
+/// On the CPU (kernels, rules 1 and 2): `dh` is the only handle on its storage (a tensor an
+/// operation just made), which `h` does not share, and no thread writes `h` while it runs.
+pub unsafe fn relu_backward(mut dh: Tensor, h: &Tensor) -> Tensor {
     if !on_cpu(&[&dh, h]) || !dh.is_contiguous() || dh.size() != h.size() {
         return h.threshold_backward(&dh, 0.0);
     }
-    // SAFETY (kernels, rules 1 and 2): `dh` is the caller's new tensor, no other handle has it;
-    // `h` is an activation of this update, written by nobody now.
+    // SAFETY: the caller's promise: `dh` is distinct, unshared storage, and `h` is not written.
     kernels::relu_mask(unsafe { kernels::values_mut(&mut dh) }, unsafe { kernels::values(h) });
     dh
 }
@@ -238,11 +238,12 @@ impl Critic {
             let err: Tensor = q - y;
             let loss = err.square().sum(Kind::Float).double_value(&[]) / (2.0 * rows as f64);
             let dq = err / rows as f64;
-            let dz2 = relu_backward(dq.unsqueeze(-1) * self.p[4].tr(), &pass.h2);
+            // SAFETY: the product is a new tensor; the pass is this update's, written by nobody.
+            let dz2 = unsafe { relu_backward(dq.unsqueeze(-1) * self.p[4].tr(), &pass.h2) };
             return (loss, dq.unsqueeze(-1), dz2);
         }
         let (mut dq, mut dz2) = (Fresh::new(&[rows, 1]), Fresh::new(&pass.h2.size()));
-        // SAFETY (kernels, rule 1): this update's values, and this critic's weights, which only
+        // SAFETY: kernels' rule 1: this update's values, and this critic's weights, which only
         // this thread writes, after this pass.
         let (q, y, h2, w3) =
             unsafe { (kernels::values(q), kernels::values(y), kernels::values(&pass.h2), kernels::values(&self.p[4])) };
@@ -256,7 +257,8 @@ impl Critic {
     pub fn fit(&self, x: &Tensor, y: &Tensor) -> f64 {
         let (q, pass) = self.forward(x);
         let (loss, dq, dz2) = self.output_grads(&q, y, &pass);
-        let dz1 = relu_backward(dz2.mm(&self.p[2].tr()), &pass.h1);
+        // SAFETY: the product is a new tensor; the pass is this update's, written by nobody.
+        let dz1 = unsafe { relu_backward(dz2.mm(&self.p[2].tr()), &pass.h1) };
         for (k, (input, dz)) in [(x, &dz1), (&pass.h1, &dz2), (&pass.h2, &dq)].into_iter().enumerate() {
             let _ = input.tr().mm_out(&self.g[2 * k], dz);
             let _ = dz.sum_intlist_out(&self.g[2 * k + 1], 0, true, Kind::Float);
@@ -281,8 +283,11 @@ impl Critic {
         let rows = Tensor::from_slice(rows).to_device(pass.h1.device());
         let (h1, h2) = (pass.h1.index_select(0, &rows), pass.h2.index_select(0, &rows));
         // dL/dh2 = c w3^T on every row.
-        let dz2 = relu_backward((self.p[4].tr() * c).expand_as(&h2), &h2);
-        let dz1 = relu_backward(dz2.mm(&self.p[2].tr()), &h1);
+        // SAFETY: new tensors (an expanded view is not contiguous, so torch's path takes it) and
+        // the gathered rows of this update's pass, written by nobody.
+        let dz2 = unsafe { relu_backward((self.p[4].tr() * c).expand_as(&h2), &h2) };
+        // SAFETY: as above.
+        let dz1 = unsafe { relu_backward(dz2.mm(&self.p[2].tr()), &h1) };
         let w1 = &self.p[0];
         dz1.mm(&w1.narrow(0, obs_dim as i64, w1.size()[0] - obs_dim as i64).tr())
     }
@@ -295,7 +300,7 @@ impl Critic {
         let (w1, w2, n) = (pass.h1.size()[1] as usize, pass.h2.size()[1] as usize, rows.len());
         let acts = self.p[0].size()[0] as usize - obs_dim;
         let mut dz2 = Fresh::new(&[n as i64, w2 as i64]);
-        // SAFETY (kernels, rule 1): the pass and this critic's weights, which nobody writes during
+        // SAFETY: kernels' rule 1: the pass and this critic's weights, which nobody writes during
         // the actor's backward (the other thread reads the same pass, never writes it).
         let (h1, h2, w3, w_1) = unsafe {
             (
@@ -310,125 +315,10 @@ impl Critic {
         }
         let mut dz1 = dz2.into_tensor().mm(&self.p[2].tr());
         let mut da = Fresh::new(&[n as i64, acts as i64]);
-        // SAFETY (kernels, rule 2): `dz1` is the product just made, no other handle has it.
+        // SAFETY: kernels' rule 2: `dz1` is the product just made, no other handle has it.
         let dz1_values = unsafe { kernels::values_mut(&mut dz1) };
         kernels::action_rows(rows, w1, h1, dz1_values, &w_1[obs_dim * w1..(obs_dim + acts) * w1], da.values_mut());
         da.into_tensor()
-    }
-}
-
-/// What one critic's optimizer step writes: views of its block of the twin critic's parameters,
-/// Adam moments and gradient (in [`FlatAdam::apply`]'s order), and of the target's same block.
-pub struct CriticBlock {
-    pub adam: [Tensor; 4],
-    pub target: Tensor,
-}
-
-impl CriticBlock {
-    /// Another handle on the same tensors, for another thread.
-    pub fn handle(&self) -> Self {
-        CriticBlock { adam: self.adam.each_ref().map(Tensor::shallow_clone), target: self.target.shallow_clone() }
-    }
-}
-
-/// PyTorch's Adam ([`crate::algo::adam`]) over one flat parameter tensor, with its state in the
-/// open so that checkpoints hold it.
-pub struct FlatAdam {
-    pub lr: f64,
-    pub m: Tensor,
-    pub v: Tensor,
-    pub t: u64,
-}
-
-impl FlatAdam {
-    pub fn new(param: &Tensor, lr: f64) -> Self {
-        FlatAdam { lr, m: param.detach().zeros_like(), v: param.detach().zeros_like(), t: 0 }
-    }
-
-    /// Counts a step and returns it: its bias corrections.
-    pub fn next_step(&mut self) -> AdamStep {
-        self.t += 1;
-        AdamStep::nth(self.lr, self.t)
-    }
-
-    /// One Adam step of the whole of `param` with the flat gradient `g`; on the CPU with a
-    /// `helper`, its two halves on two threads.
-    pub fn step(&mut self, param: &Tensor, g: &Tensor, helper: Option<&Helper>) {
-        let step = self.next_step();
-        let n = param.numel() as i64;
-        let part = |start: i64, len: i64| [param, &self.m, &self.v, g].map(|t| t.narrow(0, start, len));
-        let Some(helper) = helper else {
-            // SAFETY: nothing else touches these tensors while this thread steps them.
-            return unsafe { FlatAdam::apply(step, part(0, n), None) };
-        };
-        let (first, second) = (part(0, n / 2), part(n / 2, n - n / 2));
-        // SAFETY: each side steps its own half of the values, and nothing else touches them
-        // until the join.
-        join(
-            Some(helper),
-            || unsafe { FlatAdam::apply(step, first, None) },
-            move || unsafe { FlatAdam::apply(step, second, None) },
-        );
-    }
-
-    /// `step` on `[param, m, v, g]` (views of one length), then, with `polyak = Some((target,
-    /// tau))`, `target += tau (param - target)` on the target's same values: on the CPU in one
-    /// pass ([`AdamStep::apply`]), elsewhere in torch operations ([`FlatAdam::apply_torch`]).
-    ///
-    /// # Safety
-    /// On the CPU (kernels, rule 2): no other thread reads or writes these values of `param`,
-    /// `m`, `v` or `target`, or writes those of `g`, while it runs.
-    pub unsafe fn apply(step: AdamStep, [mut p, mut m, mut v, g]: [Tensor; 4], polyak: Option<(Tensor, f64)>) {
-        if p.device() != Device::Cpu {
-            return FlatAdam::apply_torch(step, [p, m, v, g], polyak);
-        }
-        // SAFETY: distinct storage each, that no other thread touches meanwhile (the caller's
-        // promise); `g` is only read.
-        let (pv, mv, vv, gv) = unsafe {
-            (kernels::values_mut(&mut p), kernels::values_mut(&mut m), kernels::values_mut(&mut v), kernels::values(&g))
-        };
-        match polyak {
-            Some((mut target, tau)) => {
-                // SAFETY: as above, for the target's values.
-                let tv = unsafe { kernels::values_mut(&mut target) };
-                step.apply(pv, mv, vv, gv, Some((tv, tau as f32)))
-            }
-            None => step.apply(pv, mv, vv, gv, None),
-        }
-    }
-
-    /// [`FlatAdam::apply`] in torch operations (any device).
-    pub fn apply_torch(step: AdamStep, [p, m, v, g]: [Tensor; 4], polyak: Option<(Tensor, f64)>) {
-        use crate::algo::adam::{BETA1, BETA2, EPS};
-        // In place, two temporaries: m, v as lerps towards g, g^2; then
-        // p += m / d with d = -(sqrt(v) / sqrt(bc2) + eps) / step.
-        let _ = m.shallow_clone().lerp_(&g, 1.0 - BETA1);
-        let _ = v.shallow_clone().lerp_(&g.square(), 1.0 - BETA2);
-        let mut d = v.sqrt();
-        let _ = d.g_div_scalar_(step.sqrt_bc2).g_add_scalar_(EPS).g_mul_scalar_(-1.0 / step.step);
-        let _ = p.shallow_clone().addcdiv_(&m, &d);
-        if let Some((target, tau)) = polyak {
-            let _ = target.shallow_clone().lerp_(&p, tau);
-        }
-    }
-
-    /// Its moments and step count, for a checkpoint.
-    pub fn state(&self) -> super::state::AdamState {
-        super::state::AdamState { m: to_vec(&self.m), v: to_vec(&self.v), t: self.t }
-    }
-
-    /// Moments and step count from a checkpoint, or an error if they are not this tensor's size.
-    pub fn restore(&mut self, s: &super::state::AdamState, device: Device) -> anyhow::Result<()> {
-        let n = self.m.numel();
-        anyhow::ensure!(
-            s.m.len() == n && s.v.len() == n,
-            "checkpoint's optimizer state has {} values, the network {n}",
-            s.m.len()
-        );
-        self.m.copy_(&Tensor::from_slice(&s.m).to_device(device));
-        self.v.copy_(&Tensor::from_slice(&s.v).to_device(device));
-        self.t = s.t;
-        Ok(())
     }
 }
 

@@ -6,7 +6,7 @@ use tch::Tensor;
 
 use super::Sac;
 use super::networks::{critic_len, reorder_critic, to_vec};
-use crate::algo::adam::Adam;
+use crate::algo::adam::{Adam, AdamState};
 
 /// The SAC learner's state (see [`Sac::state`]).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -20,14 +20,6 @@ pub struct SacState {
     pub alpha_opt: AdamState,
     pub rng: aerl_proto::noise::NoiseRng,
     pub updates: u64,
-}
-
-/// Moments and step count of an Adam.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct AdamState {
-    pub m: Vec<f32>,
-    pub v: Vec<f32>,
-    pub t: u64,
 }
 
 impl Sac {

@@ -2,9 +2,10 @@
 //! [`super::reference`], each CPU kernel against its torch twin, one thread against two, the
 //! checkpoint's order; and, in [`miri`], the slice kernels and the row split alone, for Miri.
 
+use super::flat_adam::{AdamViews, FlatAdam, polyak};
 use super::kernels::{self, RowPartition, lane_sums_portable};
-use super::losses::{ClippedQ, HeadGradients, Squashed, scatter_rows, soft_target};
-use super::networks::{Critic, FlatAdam, Params, actor_pass, linear_relu, split, to_vec};
+use super::loss_gradients::{ClippedQ, HeadGradients, Squashed, scatter_rows, soft_target};
+use super::networks::{Critic, Params, actor_pass, linear_relu, split, to_vec};
 use super::threads::{Half, Helper, join};
 use super::*;
 use crate::algo::adam::Adam;
@@ -85,11 +86,13 @@ fn the_one_pass_cpu_adam_is_the_torch_operation_adam() {
         let g: Vec<f32> = (0..700).map(|_| rng.standard_normal() as f32).collect();
         temperature.descend(std::slice::from_mut(&mut log_alpha), &g[..1]);
         let g = Tensor::from_slice(&g);
-        let tensors = |p: &Tensor, opt: &FlatAdam| [p, &opt.m, &opt.v, &g].map(Tensor::shallow_clone);
-        let (x, y) = (tensors(&a, &fused), tensors(&b, &reference));
+        let (x, y) = (AdamViews::range(&a, &fused, &g, 0, 700), AdamViews::range(&b, &reference, &g, 0, 700));
         // SAFETY: one thread, and no other reference to these tensors' values.
-        unsafe { FlatAdam::apply(fused.next_step(), x, Some((ta.shallow_clone(), 0.05))) };
-        FlatAdam::apply_torch(reference.next_step(), y, Some((tb.shallow_clone(), 0.05)));
+        unsafe { FlatAdam::apply(fused.next_step(), x) };
+        FlatAdam::apply_torch(reference.next_step(), y);
+        // SAFETY: as above; the target is a tensor of its own.
+        unsafe { polyak(ta.shallow_clone(), &a, 0.05) };
+        let _ = tb.shallow_clone().lerp_(&b, 0.05);
     }
     for (what, x, y) in
         [("parameters", &a, &b), ("m", &fused.m, &reference.m), ("v", &fused.v, &reference.v), ("target", &ta, &tb)]
@@ -183,7 +186,8 @@ fn the_hand_written_gradients_are_autograds() {
             loss.double_value(&[])
         );
         assert_close("critic", &sac.critic.grad, &flat_gradient(&loss, &critic), &sac.critic.views);
-        // The Polyak update, on the stepped critics: target <- target + tau (critic - target).
+        // The Polyak step, towards the stepped critics: target <- target + tau (critic - target).
+        sac.polyak_step();
         let polyak = &target + (&sac.critic.flat - &target) * 0.05;
         assert_close("target", &sac.target.flat, &to_vec(&polyak), &sac.target.views);
         assert!(to_vec(&sac.target.flat) != to_vec(&target), "the target moved");
@@ -452,6 +456,7 @@ fn the_cpu_critic_loops_are_the_torch_operations() {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         assert_eq!(
+            // SAFETY: this CPU has AVX2.
             unsafe { kernels::lane_sums_avx2(&d, w) },
             lane_sums_portable(&d, w),
             "AVX2 and portable lane sums differ"
@@ -554,5 +559,77 @@ mod miri {
                 assert!((out[r * acts + k] as f64 - want).abs() < 1e-3 * want.abs().max(1.0), "dL/da[{r}, {k}]");
             }
         }
+    }
+}
+
+/// `Sac::update` stepped beside the autograd reference's whole update (torch's Adam, CleanRL's
+/// order, [`super::reference::ReferenceSac`]) for 100 updates, with both squash corrections: run
+/// in float64, the reference is the trajectory both float32 updates approximate, and ours stays
+/// as close to it as the reference's own float32 run does (each network's L2 drift and each
+/// loss's, within 4 times, or both below 1e-6). Rounding alone takes float32 runs apart (Adam
+/// steps a parameter whose gradient is rounding noise by its full learning rate), so the yardstick
+/// is measured, not assumed. (Tried: a learning rate 1% off fails at update 1, a `tau` 1% off at
+/// update 10.)
+#[test]
+fn the_update_stays_with_the_autograd_reference_update_for_a_hundred_updates() {
+    use super::reference::ReferenceSac;
+    let _device = cpu();
+    let layout = PolicyLayout { obs_dim: 11, act_dim: 3, hidden: [64, 64] };
+    let l2 = |x: &[f64], y: &[f64]| {
+        let d: f64 = x.iter().zip(y).map(|(a, b)| (a - b) * (a - b)).sum();
+        (d / y.iter().map(|b| b * b).sum::<f64>()).sqrt()
+    };
+    let values = |ts: &[Tensor]| -> Vec<f64> {
+        ts.iter().flat_map(|t| Vec::<f64>::try_from(t.detach().to_kind(Kind::Double).flatten(0, -1)).unwrap()).collect()
+    };
+    for squash_epsilon in [0.0, 1e-6] {
+        let params =
+            SacParams { lr: 3e-4, gamma: 0.99, tau: 0.005, direction: Direction::None, kappa: 0.0, squash_epsilon };
+        let mut ours = Sac::new(layout, params, cpu(), 11).unwrap();
+        let mut ref32 = ReferenceSac::of(&ours, Kind::Float).unwrap();
+        let mut ref64 = ReferenceSac::of(&ours, Kind::Double).unwrap();
+        let mut rng = NoiseRng::new(12);
+        let mut worst = (0.0f64, String::new());
+        for k in 1..=100 {
+            let batch = random_batch(&layout, 64, &mut rng);
+            let noise = SampleNoise { next: normal(&mut rng, &[64, 3]), now: normal(&mut rng, &[64, 3]) };
+            let s = ours.update_with_noise(&batch, None, &noise);
+            let (s32, s64) = (ref32.update(&batch, &noise).unwrap(), ref64.update(&batch, &noise).unwrap());
+            if ![1, 10, 100].contains(&k) {
+                continue;
+            }
+            let nets = [
+                ("actor", &ours.actor.views, &ref32.actor, &ref64.actor),
+                ("critic", &ours.critic.views, &ref32.critic, &ref64.critic),
+                ("target", &ours.target.views, &ref32.target, &ref64.target),
+            ];
+            let mut lines: Vec<(String, f64, f64)> = nets
+                .iter()
+                .map(|(name, o, a, b)| {
+                    let truth = values(b);
+                    (name.to_string(), l2(&values(o), &truth), l2(&values(a), &truth))
+                })
+                .collect();
+            for (name, f) in [
+                ("critic loss", (|s: &UpdateStats| s.critic_loss) as fn(&UpdateStats) -> f64),
+                ("actor loss", |s| s.actor_loss),
+                ("alpha", |s| s.alpha),
+            ] {
+                let rel = |x: f64| (x - f(&s64)).abs() / f(&s64).abs();
+                lines.push((name.to_string(), rel(f(&s)), rel(f(&s32))));
+            }
+            for (name, ours_drift, yardstick) in lines {
+                let ratio = ours_drift.max(1e-6) / yardstick.max(1e-6);
+                assert!(
+                    ratio <= 4.0,
+                    "squash_epsilon {squash_epsilon}, update {k}: {name} drifts {ours_drift:.2e} from the float64 \
+                     reference, the float32 reference {yardstick:.2e}"
+                );
+                if ratio > worst.0 {
+                    worst = (ratio, format!("{name} at update {k}: {ours_drift:.2e} vs {yardstick:.2e}"));
+                }
+            }
+        }
+        eprintln!("squash_epsilon {squash_epsilon}: the largest ratio to the yardstick, {:.2}, {}", worst.0, worst.1);
     }
 }

@@ -235,6 +235,12 @@ impl<E: Evaluator> Trainer<E> {
     /// rollout `i`'s as coming from `source(i)`.
     fn collect(&mut self, batch: Batch, source: impl Fn(usize) -> Source) -> anyhow::Result<Vec<Rollout>> {
         let out = self.evaluator.collect(batch)?;
+        Ok(self.feed(out, source))
+    }
+
+    /// Counts the steps of collected rollouts and feeds the replay with the transitions it keeps,
+    /// rollout `i`'s as coming from `source(i)`.
+    fn feed(&mut self, out: Vec<Rollout>, source: impl Fn(usize) -> Source) -> Vec<Rollout> {
         for (i, r) in out.iter().enumerate() {
             self.env_steps += r.steps as u64;
             let source = source(i);
@@ -243,7 +249,7 @@ impl<E: Evaluator> Trainer<E> {
                 replay.push(tr, source);
             }
         }
-        Ok(out)
+        out
     }
 
     /// Submits, every `every` generations, one deterministic episode of `policy` (unmutated) on
@@ -258,21 +264,12 @@ impl<E: Evaluator> Trainer<E> {
         Ok(Some(self.evaluator.submit(vec![task])?))
     }
 
-    /// The return of an evaluation batch of [`Trainer::submit_eval`], if one was submitted.
-    fn eval_return(&mut self, batch: Option<Batch>) -> anyhow::Result<Option<f64>> {
-        Ok(match batch {
-            Some(b) => self.collect_eval(b)?.first().map(|r| r.fitness),
-            None => None,
-        })
-    }
-
-    /// Collects an evaluation batch, counting its steps as evaluation steps.
-    fn collect_eval(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>> {
-        let out = self.evaluator.collect(batch)?;
+    /// Counts collected evaluation episodes' steps as evaluation steps.
+    fn count_eval(&mut self, out: Vec<Rollout>) -> Vec<Rollout> {
         let steps: u64 = out.iter().map(|r| r.steps as u64).sum();
         self.env_steps += steps;
         self.eval_steps += steps;
-        Ok(out)
+        out
     }
 
     fn population_generation(&mut self) -> anyhow::Result<Row> {
@@ -301,10 +298,18 @@ impl<E: Evaluator> Trainer<E> {
         // eps of every individual, made while the workers run them: the ES gradient and the
         // elites need them once the results are in.
         let noise = NoiseTable::new(tasks.iter().map(|t| t.noise_seed), n);
-        let mut rollouts = self.collect(rl, |_| Source::Rl)?;
-        rollouts.extend(self.collect(rest, |i| slots[comp.rl + i].kind.into())?);
-        let mean_return = self.eval_return(mean_eval)?;
-        let actor_return = self.eval_return(actor_eval)?;
+        // The generation's batches together: none is delivered (ranked, or fed to the replay)
+        // while a worker could still be caught giving a wrong result in another.
+        let (has_mean, has_actor) = (mean_eval.is_some(), actor_eval.is_some());
+        let group = [Some(rl), Some(rest), mean_eval, actor_eval].into_iter().flatten().collect();
+        let mut out = self.evaluator.collect_all(group)?.into_iter();
+        let mut next = || out.next().expect("one result list per batch");
+        let (rl_out, rest_out) = (next(), next());
+        let (mean_out, actor_out) = (has_mean.then(&mut next), has_actor.then(&mut next));
+        let mut rollouts = self.feed(rl_out, |_| Source::Rl);
+        rollouts.extend(self.feed(rest_out, |i| slots[comp.rl + i].kind.into()));
+        let mean_return = mean_out.and_then(|o| self.count_eval(o).first().map(|r| r.fitness));
+        let actor_return = actor_out.and_then(|o| self.count_eval(o).first().map(|r| r.fitness));
         let results_in = Instant::now();
         let fitness: Vec<f64> = rollouts.iter().map(|r| r.fitness).collect();
         let rank = ranks(&fitness);
@@ -419,7 +424,8 @@ impl<E: Evaluator> Trainer<E> {
             .map(|_| EvalTask::unmutated(base.clone(), Mode::Deterministic, self.env_rng.next_u64(), false))
             .collect();
         let batch = self.evaluator.submit(tasks)?;
-        let out = self.collect_eval(batch)?;
+        let out = self.evaluator.collect(batch)?;
+        let out = self.count_eval(out);
         let fitness: Vec<f64> = out.iter().map(|r| r.fitness).collect();
         self.last_best = base.to_vec();
         let mean = fitness.iter().sum::<f64>() / fitness.len().max(1) as f64;

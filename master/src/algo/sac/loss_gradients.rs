@@ -51,7 +51,7 @@ impl Squashed {
         let (rows, dims) = mean.size2().expect("a [B, |A|] mean");
         let [mut a, mut noise, mut inside, mut keep] = [(); 4].map(|_| Fresh::new(&[rows, dims]));
         let mut logp = Fresh::new(&[rows]);
-        // SAFETY (kernels, rule 1): the actor's outputs and the noise of this update, which
+        // SAFETY: kernels' rule 1: the actor's outputs and the noise of this update, which
         // nobody writes.
         let inputs = unsafe { [kernels::values(mean), kernels::values(log_std), kernels::values(eps)] };
         kernels::squash(
@@ -167,7 +167,7 @@ impl HeadGradients {
     pub fn fill(&mut self, da: &Tensor, c: f32) {
         let (acts, width) = (self.sample.a.size()[1] as usize, self.h2.size()[1] as usize);
         let s = &self.sample;
-        // SAFETY (kernels, rule 1): the sample, the heads' weights and fc2's output of this
+        // SAFETY: kernels' rule 1: the sample, the heads' weights and fc2's output of this
         // update, which both threads read and neither writes; `da` is this side's own.
         let (da, a, noise, inside, keep, w_mean, w_log_std, h2) = unsafe {
             use kernels::values;
@@ -225,7 +225,7 @@ impl ClippedQ {
                 rows: RowPartition::by(n, |b| second[b] == 1),
             };
         }
-        // SAFETY (kernels, rule 1): the critics' values and the sample of this update, which
+        // SAFETY: kernels' rule 1: the critics' values and the sample of this update, which
         // nobody writes.
         let (q0, q1, logp) = unsafe { (kernels::values(q0), kernels::values(q1), kernels::values(logp)) };
         let (loss, logp_sum, rows) = kernels::clipped_q(q0, q1, logp, alpha);
@@ -242,9 +242,17 @@ pub fn soft_target(batch: &Minibatch, [q0, q1]: [&Tensor; 2], logp: &Tensor, gam
         return r + (1.0 - d) * gamma * (q0.minimum(q1) - logp * alpha);
     }
     let mut y = Fresh::new(&[q0.numel() as i64]);
-    // SAFETY (kernels, rule 1): the minibatch and this update's values, which nobody writes.
-    let inputs = unsafe { [r, d, q0, q1, logp].map(|t| kernels::values(t)) };
-    kernels::soft_target(inputs, gamma as f32, alpha as f32, y.values_mut());
+    // SAFETY: kernels' rule 1: the minibatch and this update's values, which nobody writes.
+    let rows = unsafe {
+        kernels::SoftTargetRows {
+            reward: kernels::values(r),
+            terminated: kernels::values(d),
+            q0: kernels::values(q0),
+            q1: kernels::values(q1),
+            logp: kernels::values(logp),
+        }
+    };
+    kernels::soft_target(rows, gamma as f32, alpha as f32, y.values_mut());
     y.into_tensor()
 }
 
