@@ -40,6 +40,14 @@ services:
       - RUST_LOG
     volumes:
       - "${AERL_RUNS:-./runs}:/runs"
+    <<: &locked
+      # Never root: the user who runs deploy/compose.sh (it sets AERL_UID and AERL_GID; for root,
+      # 10001), on a read-only root filesystem, with no capabilities and no way to gain any.
+      user: "${AERL_UID:-10001}:${AERL_GID:-10001}"
+      read_only: true
+      tmpfs: [/tmp]
+      cap_drop: [ALL]
+      security_opt: ["no-new-privileges:true"]
     init: true
     # SIGTERM: the learner finishes the generation in flight, checkpoints and exits.
     stop_grace_period: 2m
@@ -52,6 +60,7 @@ services:
     command: ["--connect", "tcp/learner:7447", "--slots", "${AERL_WORKER_SLOTS:-1}"]
     environment: [RUST_LOG]
     depends_on: [learner]
+    <<: *locked
     init: true
     # SIGTERM: a worker finishes its running episodes; the learner re-issues anything unfinished.
     stop_grace_period: 1m

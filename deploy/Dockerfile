@@ -58,6 +58,9 @@ ENV PATH=/opt/aerl/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/
     LD_LIBRARY_PATH=/opt/aerl/lib \
     AERL_ASSETS=/opt/aerl/assets
 WORKDIR /work
+# Never root: a numeric user with no entry, home or files on the image (compose runs the
+# containers as the user who starts them, Kubernetes as this one).
+USER 10001:10001
 
 FROM runtime AS worker
 ARG WORKER_INPUTS=build

@@ -349,6 +349,27 @@ def check_overlay(overlay, docs, r):
             r.check(f"{tag} {dname}: {kind_name(sec)} holds no learner key", "learner.key" not in {**sec.get("data", {}), **sec.get("stringData", {})},
                     f"keys {sorted(sec.get('data', {}))}")
 
+    # Never root: each pod runs as a non-root user whose group reads its Secrets and owns its
+    # volumes; each container cannot gain privileges, holds no capability and writes only to its
+    # volumes.
+    for pod, obj in ((lpod, sts), (wpod, dep)):
+        ctx = pod.get("securityContext", {})
+        user, group = ctx.get("runAsUser"), ctx.get("fsGroup")
+        r.check(f"{tag} {kind_name(obj)}: runs as a non-root user with an fsGroup",
+                ctx.get("runAsNonRoot") is True and isinstance(user, int) and user > 0 and isinstance(group, int) and group > 0,
+                f"pod securityContext {ctx}")
+        for c in pod["containers"]:
+            cc = c.get("securityContext", {})
+            r.check(f"{tag} {kind_name(obj)}/{c['name']}: no privilege escalation, no capabilities, read-only root",
+                    cc.get("allowPrivilegeEscalation") is False and cc.get("readOnlyRootFilesystem") is True
+                    and cc.get("capabilities", {}).get("drop") == ["ALL"] and not cc.get("runAsUser") == 0,
+                    f"container securityContext {cc}")
+        for v in pod.get("volumes", []):
+            if "secret" in v:
+                mode = v["secret"].get("defaultMode", 0o644)
+                r.check(f"{tag} {kind_name(obj)}: Secret volume {v['name']} is read by the pod's group, no one else",
+                        mode & 0o040 and not mode & 0o007, f"defaultMode {oct(mode)}")
+
     # Workers: one slot per requested core, requests == limits.
     wres = worker.get("resources", {})
     req, lim = cpu_cores(wres.get("requests", {}).get("cpu", "")), cpu_cores(wres.get("limits", {}).get("cpu", ""))

@@ -392,6 +392,12 @@ fn the_tls_variant_trains_and_refuses_a_worker_of_another_ca() {
     make(&p.dir.join("certs"));
     let other = p.dir.join("other-ca");
     make(&other);
+    // The rogue runs as the containers' user, like every service here (deploy/compose.sh gives
+    // the project's own keys to that user; the rogue's operator does the same for its key).
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        std::os::unix::fs::chown(other.join("worker.key"), Some(10001), Some(10001)).unwrap();
+    }
     let yml = p.dir.join("override.yml");
     std::fs::write(&yml, std::fs::read_to_string(&yml).unwrap().replace("ROGUE", other.to_str().unwrap())).unwrap();
     p.ok(&["up", "-d", "--scale", "worker=2"]);

@@ -14,7 +14,9 @@ fn both_overlays_render_validate_and_hold_what_the_deployment_needs() {
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "k8s_check.py failed:\n{text}");
     // Both overlays were checked, each object against the schemas, and the validator proved real.
-    for want in ["[cpu]", "[gpu]", "nvidia.com/gpu", "strict schema", "/runs", "7447"] {
+    for want in
+        ["[cpu]", "[gpu]", "nvidia.com/gpu", "strict schema", "/runs", "7447", "non-root user", "read-only root"]
+    {
         assert!(text.contains(want), "k8s_check.py did not check {want:?}:\n{text}");
     }
     assert!(!text.contains("FAIL"), "{text}");

@@ -54,6 +54,14 @@ spec:
     spec:
       # Long enough for the generation in progress to end and its checkpoint to be written.
       terminationGracePeriodSeconds: 600
+      # Never root: the images' user 10001; the volume and the Secret's files belong to its group.
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
       containers:
         - name: learner
           image: aerl-learner
@@ -86,9 +94,16 @@ spec:
               memory: 8Gi
             limits:
               memory: 16Gi
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
           volumeMounts:
             - name: runs
               mountPath: /runs
+            - name: tmp
+              mountPath: /tmp
             - name: zenoh-config
               mountPath: /etc/aerl/zenoh
               readOnly: true
@@ -109,17 +124,26 @@ spec:
               memory: 16Mi
             limits:
               memory: 1Gi
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
           volumeMounts:
             - name: runs
               mountPath: /runs
       volumes:
+        # The root filesystem is read-only; torch and the learner's scratch files go here.
+        - name: tmp
+          emptyDir: {}
         - name: zenoh-config
           configMap:
             name: aerl-zenoh
         - name: certs
           secret:
             secretName: aerl-learner-tls
-            defaultMode: 0400
+            # Read by the pod's group (fsGroup) only.
+            defaultMode: 0440
   volumeClaimTemplates:
     - metadata:
         name: runs

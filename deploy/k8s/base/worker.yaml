@@ -27,6 +27,14 @@ spec:
     spec:
       # SIGTERM: a worker finishes its episode; anything unfinished is re-issued elsewhere.
       terminationGracePeriodSeconds: 30
+      # Never root: the image's user 10001; the Secret's files belong to its group.
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
       containers:
         - name: worker
           image: aerl-worker
@@ -56,7 +64,14 @@ spec:
             limits:
               cpu: "2"
               memory: 1Gi
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
           volumeMounts:
+            - name: tmp
+              mountPath: /tmp
             - name: zenoh-config
               mountPath: /etc/aerl/zenoh
               readOnly: true
@@ -64,10 +79,13 @@ spec:
               mountPath: /work/certs
               readOnly: true
       volumes:
+        - name: tmp
+          emptyDir: {}
         - name: zenoh-config
           configMap:
             name: aerl-zenoh
         - name: certs
           secret:
             secretName: aerl-worker-tls
-            defaultMode: 0400
+            # Read by the pod's group (fsGroup) only.
+            defaultMode: 0440

@@ -125,6 +125,12 @@ pub trait Evaluator {
     fn submit(&mut self, tasks: Vec<EvalTask>) -> anyhow::Result<Batch>;
     /// Waits for every result of `batch`; they come back in task order, whatever order they ran in.
     fn collect(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>>;
+    /// Waits for every result of each of `batches`, in their order, and has none of them
+    /// delivered before all are complete (on a cluster, where a result found wrong in one of
+    /// them makes its worker's results in all of them be recomputed first).
+    fn collect_all(&mut self, batches: Vec<Batch>) -> anyhow::Result<Vec<Vec<Rollout>>> {
+        batches.into_iter().map(|b| self.collect(b)).collect()
+    }
     /// Rollout slots available now.
     fn slots(&self) -> usize;
     /// The wire counters so far.

@@ -1,6 +1,7 @@
 //! The dispatcher thread of the Zenoh evaluator: it hands tasks to free worker slots, follows
 //! the worker set (liveliness), re-issues a task whose worker vanished, timed out or refused it,
-//! checks every result and counts each once, and delivers a batch when its last result is in.
+//! checks every result and counts each once, and delivers batches when the learner collects
+//! them and their last results are in (a group of batches all at once).
 //!
 //! No single client can stall or kill a run through it: a refusal or an invalid answer counts
 //! only from the worker the task is running on, once per dispatch, and a batch fails only when
@@ -12,7 +13,9 @@
 //! With `verify_fraction` above 0 it also verifies results ([`super::verify`]): a verified task
 //! goes to a second worker, and a third where the two disagree; the worker whose result the
 //! other two contradict is set aside, named, and its results in the batches not yet delivered
-//! are recomputed elsewhere.
+//! are recomputed elsewhere. The learner collects a generation's ranked batches together
+//! ([`crate::runtime::evaluator::Evaluator::collect_all`]), so none of them is delivered while a
+//! worker could still be caught in another.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet, VecDeque};
 use std::sync::Arc;
@@ -113,6 +116,8 @@ pub(super) struct Dispatcher {
     said_waiting: bool,
     /// Whether a task waiting for a second worker to verify it was said.
     said_verify_waiting: bool,
+    /// Groups of batches the learner collects together, each delivered once all are complete.
+    wanted: Vec<Vec<u64>>,
 }
 
 impl Dispatcher {
@@ -141,6 +146,7 @@ impl Dispatcher {
             idle_since: None,
             said_waiting: false,
             said_verify_waiting: false,
+            wanted: Vec::new(),
         }
     }
 
@@ -160,6 +166,7 @@ impl Dispatcher {
                 }
                 Ok(Event::Submit { batch, specs, done }) => self.on_submit(batch, specs, done),
                 Ok(Event::Cancel(batch)) => self.on_cancel(batch),
+                Ok(Event::Deliver(group)) => self.on_deliver(group),
                 Err(RecvTimeoutError::Timeout) => {}
             }
             self.expire(Instant::now());
@@ -309,9 +316,17 @@ impl Dispatcher {
         self.batches.insert(batch, BatchState { results: vec![None; n], left: n, done });
     }
 
+    /// The learner waits for `group`: deliver it once all its batches are complete.
+    fn on_deliver(&mut self, group: Vec<u64>) {
+        self.wanted.push(group);
+        self.deliver();
+    }
+
     /// Forgets the tasks of `batch` (their late results count as duplicates).
     fn on_cancel(&mut self, batch: u64) {
         self.forget(batch);
+        // Its group no longer waits for it.
+        self.deliver();
     }
 
     /// Forgets `batch`: its tasks, pending or answered, no longer read their blobs nor hold a
@@ -511,10 +526,27 @@ impl Dispatcher {
         };
         b.results[p.index] = Some(r);
         b.left -= 1;
-        let (batch, done) = (p.batch, b.left == 0);
+        let done = b.left == 0;
         self.accepted.insert(id, (worker, p));
-        if done && let Some(b) = self.forget(batch) {
-            let _ = b.done.send(Ok(b.results.into_iter().map(|r| r.expect("every result is in")).collect()));
+        if done {
+            self.deliver();
+        }
+    }
+
+    /// Delivers each group the learner waits for whose batches are all complete. A complete
+    /// batch is kept, its results open to [`Dispatcher::catch`], until its whole group is: so a
+    /// worker caught in one batch of a generation has its results in the others recomputed too.
+    fn deliver(&mut self) {
+        let batches = &self.batches;
+        let (ready, waiting): (Vec<_>, Vec<_>) = std::mem::take(&mut self.wanted)
+            .into_iter()
+            .partition(|group| group.iter().all(|id| batches.get(id).is_none_or(|b| b.left == 0)));
+        self.wanted = waiting;
+        for id in ready.into_iter().flatten() {
+            // A batch no longer here failed or was cancelled, and said so on its channel.
+            if let Some(b) = self.forget(id) {
+                let _ = b.done.send(Ok(b.results.into_iter().map(|r| r.expect("every result is in")).collect()));
+            }
         }
     }
 
@@ -549,6 +581,7 @@ impl Dispatcher {
         if let Some(b) = self.forget(batch) {
             let _ = b.done.send(Err(anyhow::anyhow!(msg)));
         }
+        self.deliver();
     }
 
     /// The task `spec` no longer reads its blobs.
@@ -672,3 +705,7 @@ impl Dispatcher {
         }
     }
 }
+
+#[cfg(test)]
+#[path = "delivery_tests.rs"]
+mod delivery_tests;

@@ -66,6 +66,8 @@ enum Event {
     },
     /// The learner ran the batch itself: forget its tasks.
     Cancel(u64),
+    /// The learner collects these batches together: deliver them once every one is complete.
+    Deliver(Vec<u64>),
     Stop,
 }
 
@@ -364,8 +366,43 @@ impl Evaluator for Cluster {
     /// its own cores after `STOP_GRACE`, so that the generation ends and the run checkpoints:
     /// results depend only on their task, so the run is the same.
     fn collect(&mut self, batch: Batch) -> anyhow::Result<Vec<Rollout>> {
-        let (wait, tasks) =
-            self.waiting.remove(&batch.0).with_context(|| format!("batch {} was never submitted", batch.0))?;
+        Ok(self.collect_all(vec![batch])?.pop().expect("one batch"))
+    }
+
+    /// Waits for the batches together: the dispatcher delivers none before every one is
+    /// complete, so that a worker caught giving a wrong result in any of them has its results in
+    /// all of them recomputed first.
+    fn collect_all(&mut self, batches: Vec<Batch>) -> anyhow::Result<Vec<Vec<Rollout>>> {
+        let ids: Vec<u64> = batches.iter().map(|b| b.0).collect();
+        let mut waits = Vec::with_capacity(ids.len());
+        for &id in &ids {
+            waits.push((id, self.waiting.remove(&id).with_context(|| format!("batch {id} was never submitted"))?));
+        }
+        self.events.send(Event::Deliver(ids)).map_err(|_| anyhow::anyhow!("the dispatcher thread has stopped"))?;
+        waits.into_iter().map(|(id, (wait, tasks))| self.wait(id, wait, tasks)).collect()
+    }
+
+    fn slots(&self) -> usize {
+        *self.shared.slots.lock().unwrap()
+    }
+
+    fn counters(&self) -> WireCounters {
+        *self.shared.counters.lock().unwrap()
+    }
+
+    fn caught(&self) -> Vec<String> {
+        self.shared.caught.lock().unwrap().clone()
+    }
+}
+
+impl Cluster {
+    /// Waits for the results of batch `id` on `wait`; alone after a stop, runs `tasks` here.
+    fn wait(
+        &mut self,
+        id: u64,
+        wait: Receiver<anyhow::Result<Vec<Rollout>>>,
+        tasks: Vec<EvalTask>,
+    ) -> anyhow::Result<Vec<Rollout>> {
         loop {
             match wait.recv_timeout(Duration::from_millis(100)) {
                 Ok(result) => return result,
@@ -385,22 +422,10 @@ impl Evaluator for Cluster {
                 episodes = tasks.len(),
                 "stopping with no worker connected: the learner runs this generation's last episodes itself, then checkpoints"
             );
-            let _ = self.events.send(Event::Cancel(batch.0));
+            let _ = self.events.send(Event::Cancel(id));
             let mut here = crate::runtime::evaluator::InProcess::new(self.env, self.layout, &assets, 0)?;
             return here.evaluate(tasks);
         }
-    }
-
-    fn slots(&self) -> usize {
-        *self.shared.slots.lock().unwrap()
-    }
-
-    fn counters(&self) -> WireCounters {
-        *self.shared.counters.lock().unwrap()
-    }
-
-    fn caught(&self) -> Vec<String> {
-        self.shared.caught.lock().unwrap().clone()
     }
 }
 
