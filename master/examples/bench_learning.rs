@@ -2,7 +2,7 @@
 //! same number of environment steps (default HalfCheetah-v5, 50,000 steps), per seed, each
 //! final policy scored by its mean deterministic return over 10 episodes.
 //!
-//! Run: `scripts/bench-learning.sh [--env E] [--steps N] [--seeds 0,1,2] [--threads T] [--only aerl|sb3]`.
+//! Run: `scripts/bench.sh learning [--env E] [--steps N] [--seeds 0,1,2] [--threads T] [--only aerl|sb3]`.
 
 use std::process::Command;
 use std::sync::Arc;
@@ -25,8 +25,8 @@ fn main() -> anyhow::Result<()> {
     let seeds: Vec<u64> = arg("--seeds", "0,1,2").split(',').map(|s| s.trim().parse()).collect::<Result<_, _>>()?;
     // Our learner: torch single-threaded, its update on up to two threads of its own.
     let device = aerl_master::learner::prepare("cpu")?;
-    let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run scripts/bench-learning.sh"));
-    let python = std::env::var_os("AERL_PYTHON").expect("run scripts/bench-learning.sh");
+    let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run scripts/bench.sh learning"));
+    let python = std::env::var_os("AERL_PYTHON").expect("run scripts/bench.sh learning");
     let (mut ours, mut theirs) = (Vec::new(), Vec::new());
     for &seed in &seeds {
         if only != "sb3" {

@@ -7,7 +7,7 @@
 //! Each side runs in ten timed blocks and reports its median and best block, so that a machine
 //! whose speed drifts within minutes still gives a ratio taken like for like.
 //!
-//! Run: `scripts/bench-sac.sh [--env HalfCheetah-v5] [--updates 1000] [--threads 2] [--hidden 256] [--device cpu|cuda]`.
+//! Run: `scripts/bench.sh sac [--env HalfCheetah-v5] [--updates 1000] [--threads 2] [--hidden 256] [--device cpu|cuda]`.
 
 use std::process::Command;
 use std::time::Instant;
@@ -99,7 +99,7 @@ fn main() -> anyhow::Result<()> {
         peak,
         100.0 * flop * ours.best / 1e9 / peak
     );
-    let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-sac.sh");
+    let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench.sh sac");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/sb3_sac.py");
     let out = Command::new(python)
         .args([

@@ -6,21 +6,20 @@
 #   2. learner overhead per generation (seconds from a generation's last result to the next
 #      generation's first tasks) at N_ALL = 10 with the paper's 256x256 network;
 #   3. bytes on the wire per generation against shipping every individual's parameters.
-# Usage: scripts/bench-cluster.sh [--sleep-us 5000] [--workers "1 8 32 64"] [--generations 4]
+# Usage: scripts/bench.sh cluster [--sleep-us 5000] [--workers "1 8 32 64"] [--generations 4]
 set -euo pipefail
-here="$(cd "$(dirname "$0")/.." && pwd)"
+here="$(cd "$(dirname "$0")/../.." && pwd)"
 sleep_us=5000 workers="1 8 32 64" gens=4
 while [ $# -gt 0 ]; do
     case "$1" in
         --sleep-us) sleep_us=$2; shift 2 ;;
         --workers) workers=$2; shift 2 ;;
         --generations) gens=$2; shift 2 ;;
-        *) echo "usage: scripts/bench-cluster.sh [--sleep-us US] [--workers \"1 8 32 64\"] [--generations G]" >&2; exit 2 ;;
+        *) echo "usage: scripts/bench.sh cluster [--sleep-us US] [--workers \"1 8 32 64\"] [--generations G]" >&2; exit 2 ;;
     esac
 done
-. "$here/scripts/setup.sh"
-(cd "$here" && cargo build -q --release -p aerl-master -p aerl-worker --bins)
-aerl="$CARGO_TARGET_DIR/release/aerl"
+# scripts/bench.sh set up, built the binaries and named them.
+aerl=${AERL:?run this through scripts/bench.sh $(basename "$0" .sh)}
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
 

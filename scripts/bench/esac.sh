@@ -8,20 +8,18 @@
 # cores) plus 21 episodes of 1000 steps of Gymnasium with a NumPy (256, 256) policy
 # (worker/benches/gym_numpy.py). The proxy runs before and after ours (the machine's speed drifts
 # within minutes), and the ratio is taken against their mean.
-# Usage: scripts/bench-esac.sh [--rounds 1]
+# Usage: scripts/bench.sh esac [--rounds 1]
 set -euo pipefail
-here="$(cd "$(dirname "$0")/.." && pwd)"
+here="$(cd "$(dirname "$0")/../.." && pwd)"
 rounds=1
 while [ $# -gt 0 ]; do
     case "$1" in
         --rounds) rounds=$2; shift 2 ;;
-        *) echo "usage: scripts/bench-esac.sh [--rounds N]" >&2; exit 2 ;;
+        *) echo "usage: scripts/bench.sh esac [--rounds N]" >&2; exit 2 ;;
     esac
 done
-. "$here/scripts/setup.sh"
-"$AERL_PYTHON" -c 'import stable_baselines3' 2>/dev/null || "$AERL_PYTHON" -m pip install -q stable-baselines3==2.9.2
-(cd "$here" && cargo build -q --release -p aerl-master -p aerl-worker --bins)
-aerl="$CARGO_TARGET_DIR/release/aerl"
+# scripts/bench.sh set up, built the binaries and named them.
+aerl=${AERL:?run this through scripts/bench.sh $(basename "$0" .sh)}
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
 env=HalfCheetah-v5 updates=950 episodes=21 cores="$(nproc)"

@@ -7,7 +7,7 @@ set -euo pipefail
 
 usage() {
     cat <<'EOF'
-Usage: scripts/bench-paper.sh [--out DIR] [--results DIR] [--presets aesac,esac,sac]
+Usage: scripts/bench.sh paper [--out DIR] [--results DIR] [--presets aesac,esac,sac]
                               [--envs HalfCheetah-v5] [--seeds 0,1,2] [--updates 100000]
                               [--local-workers N] [--set KEY=VALUE]...
 
@@ -43,7 +43,7 @@ AERL_BIN=DIR runs the aerl and aerl-worker binaries in DIR instead of building t
 EOF
 }
 
-root="$(cd "$(dirname "$0")/.." && pwd)"
+root="$(cd "$(dirname "$0")/../.." && pwd)"
 out=runs/paper results=docs/results/paper presets=aesac,esac,sac envs=HalfCheetah-v5 seeds=0,1,2 updates=100000 workers=() sets=()
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -56,10 +56,10 @@ while [ $# -gt 0 ]; do
         --local-workers) workers=(--local-workers "$2"); shift 2 ;;
         --set) sets+=(--set "$2"); shift 2 ;;
         -h|--help) usage; exit 0 ;;
-        *) echo "bench-paper.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
+        *) echo "bench.sh paper: unknown argument $1 (see --help)" >&2; exit 2 ;;
     esac
 done
-[[ $updates =~ ^[0-9]+$ ]] && [ "$updates" -ge 1000 ] || { echo "bench-paper.sh: --updates must be a whole number >= 1000, got $updates" >&2; exit 2; }
+[[ $updates =~ ^[0-9]+$ ]] && [ "$updates" -ge 1000 ] || { echo "bench.sh paper: --updates must be a whole number >= 1000, got $updates" >&2; exit 2; }
 cd "$root"
 if [ -n "${AERL_BIN:-}" ]; then
     # A fixed build (a directory holding aerl and aerl-worker), so that rebuilding the working
@@ -96,13 +96,13 @@ if [ -d "$results" ]; then
         name=$(basename "$cell")
         [ -f "$cell/metrics.jsonl" ] && [ ! -e "$out/$name" ] || continue
         if ! finished "$cell"; then
-            echo "bench-paper.sh: $name in $results ran less than $updates updates; running it again" >&2
+            echo "bench.sh paper: $name in $results ran less than $updates updates; running it again" >&2
             continue
         fi
         mkdir -p "$out/$name"
         cp "$cell"/config.toml "$cell"/metrics.jsonl "$out/$name/"
         [ -f "$cell/eval.json" ] && cp "$cell/eval.json" "$out/$name/"
-        echo "bench-paper.sh: $name restored from $results" >&2
+        echo "bench.sh paper: $name restored from $results" >&2
     done
 fi
 
@@ -135,4 +135,4 @@ done
 "${aerl[@]}" plot "$out"
 mkdir -p "$results"
 cp "$out"/report.md "$out"/table2.csv "$out"/table3.csv "$out"/evaluated.csv "$results/"
-echo "bench-paper.sh: report in $out/report.md (copied to $results), figures in $out/plots" >&2
+echo "bench.sh paper: report in $out/report.md (copied to $results), figures in $out/plots" >&2

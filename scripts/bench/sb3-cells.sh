@@ -12,18 +12,19 @@
 # A cell takes roughly 40 minutes to an hour on one free core (about 45 env steps a second, each
 # with its update, evaluations included).
 #
-# Usage: scripts/sb3-cells.sh [TASK:SEED[,SEED...]]...
+# Usage: scripts/bench.sh sb3-cells [TASK:SEED[,SEED...]]...
 #   default: Hopper-v5:0,1,2 Walker2d-v5:0,1,2 HalfCheetah-v5:3,4
 # Env: AERL_PYTHON (default ~/.cache/aerl/venv/bin/python), AERL_SB3_STEPS (default 109000),
 # AERL_SB3_RESULTS (default docs/results/sb3), AERL_SB3_TMP (default /tmp/aerl-sb3-cells).
 set -euo pipefail
-root=$(cd "$(dirname "$0")/.." && pwd)
+root=$(cd "$(dirname "$0")/../.." && pwd)
 python=${AERL_PYTHON:-$HOME/.cache/aerl/venv/bin/python}
 steps=${AERL_SB3_STEPS:-109000}
 tmp_root=${AERL_SB3_TMP:-/tmp/aerl-sb3-cells}
 results=${AERL_SB3_RESULTS:-$root/docs/results/sb3}
 [ -x "$python" ] || { echo "sb3-cells: no Python at $python (run scripts/setup.sh, or set AERL_PYTHON)" >&2; exit 1; }
-"$python" -c 'import stable_baselines3' 2>/dev/null || "$python" -m pip install -q stable-baselines3==2.9.2
+"$python" -c 'import stable_baselines3' 2>/dev/null ||
+    { echo "sb3-cells: $python has no stable_baselines3: run scripts/setup.sh (scripts/requirements.txt pins it)" >&2; exit 1; }
 
 [ $# -gt 0 ] || set -- Hopper-v5:0,1,2 Walker2d-v5:0,1,2 HalfCheetah-v5:3,4
 cells=()

@@ -11,7 +11,7 @@
 //! give, `step / (step + read)`: the forward reads every weight once per step, so no rollout of
 //! this network in f32 gets past it on this core.
 //!
-//! Run: `scripts/bench-rollout.sh [STEPS]` (sources the set-up, builds in release, runs this).
+//! Run: `scripts/bench.sh rollout [STEPS]` (sources the set-up, builds in release, runs this).
 
 use std::process::Command;
 use std::time::Instant;
@@ -29,9 +29,9 @@ type Replayed = (u64, Vec<Vec<f32>>);
 fn main() {
     let steps: usize = std::env::args().nth(1).map(|s| s.parse().expect("STEPS must be a number")).unwrap_or(20_000);
     let assets = std::path::PathBuf::from(
-        std::env::var_os("AERL_ASSETS").expect("AERL_ASSETS unset: run scripts/bench-rollout.sh"),
+        std::env::var_os("AERL_ASSETS").expect("AERL_ASSETS unset: run scripts/bench.sh rollout"),
     );
-    let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench-rollout.sh");
+    let python = std::env::var_os("AERL_PYTHON").expect("AERL_PYTHON unset: run scripts/bench.sh rollout");
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/gym_numpy.py");
     println!("{steps} env steps per measurement, one thread; the Rust loops best of {ROUNDS}, taken in turns\n");
     println!(
