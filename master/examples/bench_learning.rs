@@ -7,9 +7,9 @@
 use std::process::Command;
 use std::sync::Arc;
 
-use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::Config;
 use aerl_master::runtime::evaluator::{EvalTask, Evaluator, InProcess};
+use aerl_master::trainer::Trainer;
 use aerl_worker::Mode;
 
 fn arg(name: &str, default: &str) -> String {

@@ -173,7 +173,7 @@ pub struct Config {
     pub task_timeout_s: f64,
     /// Share of the tasks whose result a second worker recomputes and must match bit for bit (a
     /// third decides a mismatch; the wrong worker is set aside): 0 = none, where every worker is
-    /// trusted. Every result of a worker not yet vouched for is verified too (see the README).
+    /// trusted. Every result of a worker not yet vouched for is verified too (docs/clusters.md).
     pub verify_fraction: f64,
     /// Learner device: "auto" (CUDA if present), "cpu" or "cuda".
     pub device: String,

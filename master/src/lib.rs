@@ -1,8 +1,10 @@
 //! The AERL learner: AESAC (paper Algorithm 2), its comparisons, and the `aerl` command.
 //!
 //! - [`config`]: every hyperparameter, the presets, validation;
-//! - [`algo`]: the algorithm: the generation loop, SAC with the policy direction, ES, the
-//!   population, the adaptive module, the mutation rate;
+//! - [`trainer`]: the generation loop (Algorithm 2), the one place that ties the algorithm to
+//!   the runtime and the outputs;
+//! - [`algo`]: the algorithm: SAC with the policy direction, ES, the population, the adaptive
+//!   module, the mutation rate (it imports neither the runtime nor the outputs);
 //! - [`runtime`]: where rollouts run: in this process, or on Zenoh workers anywhere;
 //! - [`outputs`]: what a run directory holds: metrics, checkpoints, policies, diversity snapshots;
 //! - [`figures`]: the paper's figures and tables from run directories;
@@ -16,3 +18,4 @@ pub mod figures;
 pub mod learner;
 pub mod outputs;
 pub mod runtime;
+pub mod trainer;

@@ -137,8 +137,7 @@ fn a_run_writes_its_actor_and_es_mean_and_eval_scores_every_policy() {
     ]);
     let (_, hash) = aerl_master::outputs::run_config(&dir).unwrap();
     let newest = aerl_master::outputs::checkpoint::list(&dir)[0].clone();
-    let state: aerl_master::algo::trainer::TrainerState =
-        aerl_master::outputs::checkpoint::read(&newest, hash).unwrap();
+    let state: aerl_master::trainer::TrainerState = aerl_master::outputs::checkpoint::read(&newest, hash).unwrap();
     let actor = policy_file::read(&dir.join("actor_policy.safetensors")).unwrap();
     let mean = policy_file::read(&dir.join("mean_policy.safetensors")).unwrap();
     let n = actor.layout.individual_len();

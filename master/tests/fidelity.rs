@@ -18,10 +18,10 @@ use std::rc::Rc;
 use aerl_master::algo::adam::Adam;
 use aerl_master::algo::es::{Member, NoiseTable, centered_ranks, gradient};
 use aerl_master::algo::schedule::mutation_rate;
-use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::{Config, CrossoverPartner, EsGradientOver, ReplaySource};
 use aerl_master::outputs::metrics::Row;
 use aerl_master::runtime::evaluator::{Batch, EvalTask, Evaluator, InProcess};
+use aerl_master::trainer::Trainer;
 use aerl_worker::{EnvId, Mode, Rollout};
 
 fn assets() -> std::path::PathBuf {

@@ -13,9 +13,9 @@
 
 use std::sync::Arc;
 
-use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::Config;
 use aerl_master::runtime::evaluator::{EvalTask, Evaluator, InProcess};
+use aerl_master::trainer::Trainer;
 use aerl_worker::{EnvId, Mode};
 
 fn config(preset: &str, seed: u64) -> Config {

@@ -1,10 +1,10 @@
 //! The generation loop's bookkeeping: composition and accounting in the metrics rows, the
 //! direction term limited to the first `direction_steps` updates of a phase, reproducibility.
 
-use aerl_master::algo::trainer::Trainer;
 use aerl_master::config::Config;
 use aerl_master::outputs::metrics::Row;
 use aerl_master::runtime::evaluator::InProcess;
+use aerl_master::trainer::Trainer;
 use aerl_worker::EnvId;
 
 fn assets() -> std::path::PathBuf {

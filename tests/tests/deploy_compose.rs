@@ -83,13 +83,9 @@ fn reference() -> &'static Vec<Map<String, Value>> {
             aerl_master::runtime::evaluator::InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 2)
                 .unwrap();
         let run = dir.join("run");
-        let mut t = aerl_master::algo::trainer::Trainer::new(
-            cfg,
-            aerl_master::learner::prepare("cpu").unwrap(),
-            ev,
-            Some(&run),
-        )
-        .unwrap();
+        let mut t =
+            aerl_master::trainer::Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&run))
+                .unwrap();
         assert!(t.run(|_| {}).unwrap());
         algorithm_rows(&run)
     })

@@ -66,13 +66,9 @@ fn one_and_three_workers_give_the_same_run_as_in_process() {
             aerl_master::runtime::evaluator::InProcess::new(c.env_id().unwrap(), c.layout().unwrap(), &assets(), 2)
                 .unwrap();
         let local = dir.join(format!("{preset}-inprocess"));
-        let mut t = aerl_master::algo::trainer::Trainer::new(
-            c,
-            aerl_master::learner::prepare("cpu").unwrap(),
-            ev,
-            Some(&local),
-        )
-        .unwrap();
+        let mut t =
+            aerl_master::trainer::Trainer::new(c, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&local))
+                .unwrap();
         assert!(t.run(|_| {}).unwrap());
         assert_eq!(algorithm_rows(&local), a, "{preset}: Zenoh workers and the in-process evaluator differ");
     }

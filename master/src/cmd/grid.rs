@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 
 use super::{Failed, WorkerArgs, assets_dir, evaluator, progress, resolve_settings, start_session};
-use crate::algo::trainer::Trainer;
+use crate::trainer::Trainer;
 
 #[derive(clap::Args)]
 pub struct GridArgs {

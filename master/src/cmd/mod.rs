@@ -151,12 +151,34 @@ pub fn progress(generations: u64, max_updates: u64, from: u64) -> impl FnMut(&Ro
     }
 }
 
+/// The last words of `aerl train` and `aerl resume`: what the run made and the commands that
+/// read it, or how to continue a run a signal stopped. The commands are spelled as the user
+/// calls `aerl` (`AERL_COMMAND`, which `scripts/aerl` sets; else `aerl`).
 pub fn finish(done: bool, run_dir: &std::path::Path) {
-    if done {
-        eprintln!("aerl: done; metrics.jsonl, config.toml, checkpoints and the policies are in {}", run_dir.display());
-    } else {
-        eprintln!("aerl: stopped by signal after a checkpoint; continue with: aerl resume {}", run_dir.display());
+    let aerl = std::env::var("AERL_COMMAND").unwrap_or_else(|_| "aerl".into());
+    let run = run_dir.display();
+    if !done {
+        eprintln!("aerl: stopped by signal after a checkpoint; continue with: {aerl} resume {run}");
+        return;
     }
+    let policies: Vec<String> = ["actor_policy", "best_policy", "mean_policy", "final_policy"]
+        .iter()
+        .map(|p| format!("{p}.safetensors"))
+        .filter(|f| run_dir.join(f).exists())
+        .collect();
+    let last = std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .ok()
+        .and_then(|m| m.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()));
+    let actor = last.as_ref().and_then(|r| r["actor_return"].as_f64());
+    let returned = actor.map_or(String::new(), |a| format!(" (the SAC actor's last evaluation returned {a:.1})"));
+    eprintln!("aerl: done{returned}; the run is in {run}:");
+    eprintln!("  settings     config.toml");
+    eprintln!("  metrics      metrics.jsonl, metrics.csv (one row a generation), tensorboard/");
+    if !policies.is_empty() {
+        eprintln!("  policies     {}", policies.join(", "));
+    }
+    eprintln!("  evaluate it  {aerl} eval {run} --episodes 10");
+    eprintln!("  plot it      {aerl} plot {run}    (figures into {run}/plots/)");
 }
 
 /// Who may get into the learner's router, refused before anything starts where it makes no sense:

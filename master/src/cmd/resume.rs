@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 
 use super::{Failed, WorkerArgs, assets_dir, evaluator, finish, progress, start_session};
-use crate::algo::trainer::Trainer;
+use crate::trainer::Trainer;
 
 #[derive(clap::Args)]
 pub struct ResumeArgs {
@@ -32,7 +32,7 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
             .with_context(|| format!("{} holds no checkpoint to resume from", args.run_dir.display()))?,
     };
     // The checkpoint is checked before anything starts (or writes into the run directory).
-    let state = match crate::outputs::checkpoint::read::<crate::algo::trainer::TrainerState>(&chosen, hash) {
+    let state = match crate::outputs::checkpoint::read::<crate::trainer::TrainerState>(&chosen, hash) {
         Ok(s) => s,
         Err(e) => {
             let e = anyhow::Error::from(e);
@@ -40,7 +40,7 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
             let good = available
                 .iter()
                 .filter(|p| **p != chosen)
-                .find(|p| crate::outputs::checkpoint::read::<crate::algo::trainer::TrainerState>(p, hash).is_ok());
+                .find(|p| crate::outputs::checkpoint::read::<crate::trainer::TrainerState>(p, hash).is_ok());
             return Err(match good {
                 Some(p) => e.context(format!(
                     "cannot resume from {}; the previous checkpoint is intact: aerl resume {} --checkpoint {}",

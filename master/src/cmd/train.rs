@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 
 use super::{Failed, WorkerArgs, assets_dir, evaluator, finish, progress, resolve_settings, start_session};
-use crate::algo::trainer::Trainer;
 use crate::config::Config;
+use crate::trainer::Trainer;
 
 #[derive(clap::Args)]
 pub struct TrainArgs {

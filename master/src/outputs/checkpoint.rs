@@ -3,7 +3,7 @@
 //! only if intact and of this run's configuration.
 //!
 //! File layout: `AERLCKPT` magic, format version (u32), config hash (u64), payload length (u64),
-//! payload checksum (u64, FNV-1a), then the payload (bincode 2 of [`crate::algo::trainer::TrainerState`]).
+//! payload checksum (u64, FNV-1a), then the payload (bincode 2 of [`crate::trainer::TrainerState`]).
 
 use std::path::{Path, PathBuf};
 

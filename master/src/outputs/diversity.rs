@@ -10,8 +10,6 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView, serialize_to_file};
 
-use crate::algo::population::Kind;
-
 /// One individual's snapshot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Snapshot {
@@ -20,8 +18,9 @@ pub struct Snapshot {
     pub fc1: Vec<f32>,
 }
 
-/// Writes one generation's snapshot into `run_dir/diversity/`.
-pub fn write(run_dir: &Path, generation: u64, kinds: &[Kind], fc1: &[Vec<f32>]) -> anyhow::Result<PathBuf> {
+/// Writes one generation's snapshot into `run_dir/diversity/`: row `i` of `fc1` is an
+/// individual of kind `kinds[i]` (its label: `rl`, `cx` or `es`).
+pub fn write(run_dir: &Path, generation: u64, kinds: &[&str], fc1: &[Vec<f32>]) -> anyhow::Result<PathBuf> {
     let dir = run_dir.join("diversity");
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let width = fc1.first().map_or(0, Vec::len);
@@ -31,7 +30,6 @@ pub fn write(run_dir: &Path, generation: u64, kinds: &[Kind], fc1: &[Vec<f32>]) 
     );
     let bytes: Vec<u8> = fc1.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
     let view = TensorView::new(Dtype::F32, vec![fc1.len(), width], &bytes).expect("shape matches data");
-    let kinds: Vec<&str> = kinds.iter().map(|&k| k.label()).collect();
     let meta: HashMap<String, String> =
         [("kinds".to_string(), kinds.join(",")), ("generation".to_string(), generation.to_string())].into();
     let path = dir.join(format!("gen-{generation:08}.safetensors"));

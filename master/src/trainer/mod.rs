@@ -322,7 +322,7 @@ impl<E: Evaluator> Trainer<E> {
         let every = self.cfg.diversity_every;
         if let (Some(dir), true) = (&self.run_dir, every > 0 && self.generation.is_multiple_of(every)) {
             let fc1 = self.layout.fc1();
-            let kinds: Vec<Kind> = slots.iter().map(|s| s.kind).collect();
+            let kinds: Vec<&str> = slots.iter().map(|s| s.kind.label()).collect();
             let rows: Vec<Vec<f32>> =
                 (0..tasks.len()).map(|i| exact(i)[fc1.offset..fc1.bias_offset()].to_vec()).collect();
             crate::outputs::diversity::write(dir, self.generation, &kinds, &rows)?;
