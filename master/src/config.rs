@@ -54,6 +54,108 @@ pub enum CrossoverPartner {
     Elite,
 }
 
+/// Which parts of AESAC a run has; each preset sets it, and a key its mode does not read is
+/// refused ([`Config::refuse_unused`]), never ignored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// A population and SAC feeding each other (`aesac`, `esac` and their variants).
+    PopulationSac,
+    /// SAC alone (`sac`): each generation its exploration episodes, its updates, an evaluation.
+    Sac,
+    /// The population alone, no SAC (`es`).
+    Population,
+}
+
+impl Mode {
+    /// The preset whose values stand for the keys this mode does not read.
+    fn reference(self) -> &'static str {
+        match self {
+            Mode::PopulationSac => "aesac",
+            Mode::Sac => "sac",
+            Mode::Population => "es",
+        }
+    }
+
+    /// What the mode runs, in words.
+    fn describe(self) -> &'static str {
+        match self {
+            Mode::PopulationSac => "a population and SAC (presets aesac, esac and their variants)",
+            Mode::Sac => "SAC alone, no population (preset sac)",
+            Mode::Population => "the population alone, no SAC (preset es)",
+        }
+    }
+
+    /// The keys this mode does not read.
+    fn unused(self) -> &'static [&'static str] {
+        // The population's: its size and kinds, ES, crossover, mutation, the adaptive module and
+        // the policy direction (which needs the population's best), its evaluations.
+        const POPULATION: &[&str] = &[
+            "n_all",
+            "n_rl",
+            "crossover_fraction",
+            "crossover_partner",
+            "beta_es",
+            "es_gradient",
+            "shared_episode_seed",
+            "lambda_start",
+            "lambda_final",
+            "mutation_schedule",
+            "n_decay",
+            "amt_every",
+            "amt_clip",
+            "adaptive",
+            "chi",
+            "l_min",
+            "l_max",
+            "v_b",
+            "v_max",
+            "direction",
+            "kappa",
+            "direction_steps",
+            "sac_catch_up",
+            "mean_eval_every",
+            "actor_eval_every",
+            "diversity_every",
+        ];
+        // SAC's: its learner, replay and phases, what steers it (the adaptive module, the policy
+        // direction), its actor's evaluations.
+        const SAC: &[&str] = &[
+            "max_sac_updates",
+            "n_rl",
+            "adaptive",
+            "chi",
+            "l_min",
+            "l_max",
+            "v_b",
+            "v_max",
+            "direction",
+            "kappa",
+            "direction_steps",
+            "beta_rl",
+            "gamma",
+            "tau",
+            "squash_epsilon",
+            "batch_size",
+            "replay_capacity",
+            "replay_source",
+            "start_steps",
+            "start_steps_at_once",
+            "sac_explore_episodes",
+            "sac_updates_per_phase",
+            "sac_catch_up",
+            "eval_episodes",
+            "actor_eval_every",
+        ];
+        match self {
+            // The `sac` preset's own evaluation episodes.
+            Mode::PopulationSac => &["eval_episodes"],
+            Mode::Sac => POPULATION,
+            Mode::Population => SAC,
+        }
+    }
+}
+
 /// The presets: the paper's algorithm, its comparisons and ablations.
 pub const PRESETS: [&str; 8] = ["aesac", "aesac-l1", "esac", "esac-adaptive", "esac-l1", "esac-l2", "sac", "es"];
 
@@ -63,6 +165,8 @@ pub const PRESETS: [&str; 8] = ["aesac", "aesac-l1", "esac", "esac-adaptive", "e
 pub struct Config {
     /// The preset this configuration started from.
     pub preset: String,
+    /// Which parts run: `population-sac`, `sac` or `population` (the preset sets it).
+    pub mode: Mode,
     /// Environment (Gymnasium id).
     pub env: String,
     /// Seed of everything random in the run.
@@ -184,6 +288,7 @@ impl Config {
     pub fn preset(name: &str) -> anyhow::Result<Config> {
         let aesac = Config {
             preset: "aesac".into(),
+            mode: Mode::PopulationSac,
             env: "HalfCheetah-v5".into(),
             seed: 0,
             generations: 1000,
@@ -249,6 +354,7 @@ impl Config {
             "esac-l1" => Config { direction: Direction::L1, ..with(&esac, name) },
             "esac-l2" => Config { direction: Direction::L2, ..with(&esac, name) },
             "sac" => Config {
+                mode: Mode::Sac,
                 n_all: 0,
                 n_rl: 0,
                 crossover_fraction: 0.0,
@@ -262,6 +368,7 @@ impl Config {
                 ..with(&aesac, name)
             },
             "es" => Config {
+                mode: Mode::Population,
                 n_rl: 0,
                 actor_eval_every: 0,
                 crossover_fraction: 0.0,
@@ -274,14 +381,35 @@ impl Config {
         })
     }
 
-    /// Whether SAC runs at all (every preset but `es`).
+    /// Whether SAC runs at all (every mode but `population`).
     pub fn uses_sac(&self) -> bool {
-        self.preset != "es"
+        self.mode != Mode::Population
     }
 
-    /// Whether there is a population (every preset but `sac`).
+    /// Whether there is a population (every mode but `sac`).
     pub fn uses_population(&self) -> bool {
-        self.preset != "sac"
+        self.mode != Mode::Sac
+    }
+
+    /// Refuses a key that this configuration's mode does not read, set to anything but the
+    /// value its mode's preset gives it: so that a setting the user asked for is never ignored
+    /// (`--preset sac --set n_all=10` runs no population of 10, and says so).
+    pub fn refuse_unused(&self) -> anyhow::Result<()> {
+        let reference = toml::Table::try_from(Config::preset(self.mode.reference())?)?;
+        let mine = toml::Table::try_from(self)?;
+        for &key in self.mode.unused() {
+            if mine.get(key) != reference.get(key) {
+                let mode = toml::Value::try_from(self.mode)?;
+                bail!(
+                    "{key} = {} is not used in mode {mode} ({}), where it stays {}: remove it, or choose a \
+                     preset whose mode uses it (aerl train --help lists the presets)",
+                    mine[key],
+                    self.mode.describe(),
+                    reference[key]
+                );
+            }
+        }
+        Ok(())
     }
 
     /// Reads a TOML file: `preset` (default `aesac`) gives the defaults, the file's keys override them.
@@ -482,6 +610,32 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A key the mode does not read is refused with the key, the mode and what to do; every
+    /// preset's own values, and a key its mode reads, pass.
+    #[test]
+    fn a_key_the_mode_does_not_read_is_refused() {
+        for p in PRESETS {
+            Config::preset(p).unwrap().refuse_unused().unwrap_or_else(|e| panic!("{p}: {e}"));
+        }
+        for (preset, set, key) in [
+            ("sac", "n_all=10", "n_all"),
+            ("sac", "direction=l1", "direction"),
+            ("es", "batch_size=64", "batch_size"),
+            ("es", "max_sac_updates=5000", "max_sac_updates"),
+            ("aesac", "eval_episodes=3", "eval_episodes"),
+            ("aesac", "mode=sac", "n_all"),
+        ] {
+            let mut c = Config::preset(preset).unwrap();
+            c.set(set).unwrap();
+            let e = c.refuse_unused().expect_err(set).to_string();
+            assert!(e.starts_with(&format!("{key} = ")) && e.contains("not used in mode"), "{preset} --set {set}: {e}");
+        }
+        let mut c = Config::preset("sac").unwrap();
+        c.set("batch_size=64").unwrap();
+        c.refuse_unused().expect("sac reads batch_size");
+        assert!(!c.uses_population() && c.uses_sac());
+    }
 
     #[test]
     fn every_preset_is_valid_and_round_trips() {

@@ -184,6 +184,13 @@ pub mod runs {
             ("checkpoint_every", "0".into()),
         ]
         .into_iter()
+        // Only the keys the preset's mode reads (the others are refused): es runs no SAC, sac
+        // no population (whose best the direction steps towards).
+        .filter(|(k, _)| match preset {
+            "es" => !["start_steps", "batch_size", "sac_updates_per_phase", "direction_steps"].contains(k),
+            "sac" => *k != "direction_steps",
+            _ => true,
+        })
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         // `extra` overrides: "key = value" lines.
@@ -258,6 +265,23 @@ pub mod runs {
             c.present(&mut zc).map_err(|e| e.to_string())?;
         }
         zenoh::open(zc).wait()
+    }
+
+    /// [`client`], tried again until it gets in or `within` has passed (a learner just started
+    /// opens its router after loading torch, seconds on a loaded machine); the last error.
+    pub fn client_within(
+        port: u16,
+        credential: Option<&aerl_worker::credentials::Credential>,
+        within: std::time::Duration,
+    ) -> zenoh::Result<zenoh::Session> {
+        let deadline = std::time::Instant::now() + within;
+        loop {
+            match client(port, credential, 3000) {
+                Ok(z) => return Ok(z),
+                Err(e) if std::time::Instant::now() >= deadline => return Err(e),
+                Err(_) => std::thread::sleep(std::time::Duration::from_millis(200)),
+            }
+        }
     }
 
     /// A learner open to remote workers on loopback: its port and the credentials of its workers

@@ -19,7 +19,7 @@ use std::time::Duration;
 use aerl_proto::PROTOCOL_VERSION;
 use aerl_proto::keys::WorkerAd;
 use aerl_proto::messages::{self, Outcome, TaskResult, TaskSpec, Transitions};
-use aerl_tests::runs::{Remote, client, config, finish, learner, run_local, trusted};
+use aerl_tests::runs::{Remote, client, client_within, config, finish, learner, run_local, trusted};
 use aerl_tests::{algorithm_rows, bin, free_port, metrics, scratch, signal, wait_for};
 use aerl_worker::credentials::Credential;
 use aerl_worker::envs::env_set_id;
@@ -96,8 +96,8 @@ fn a_client_with_one_workers_credential_can_neither_answer_for_another_nor_stall
     let wlog = dir.join("worker.log");
     let mut w = remote.worker(0, 0, &wlog);
     // The attacker holds worker1's credential.
-    let z =
-        client(remote.port, Some(&Credential::read(&remote.workers[1]).unwrap()), 3000).expect("worker1 is refused");
+    let cred = Credential::read(&remote.workers[1]).unwrap();
+    let z = client_within(remote.port, Some(&cred), Duration::from_secs(60)).expect("worker1 is refused");
     let (liar, sink) = ("worker1-aaaaaaaaaaaa", "worker1-bbbbbbbbbbbb");
 
     // Its liar answers every task at once with a well-formed result that fails its content check.
@@ -213,7 +213,7 @@ fn oversized_messages_are_dropped_before_they_are_copied() {
     let wlog = dir.join("worker.log");
     // Slow episodes: the run outlasts the flood.
     let (child, mut w) = trusted(&cfg, &run, port, 20_000, &wlog);
-    let z = client(port, None, 3000).unwrap();
+    let z = client_within(port, None, Duration::from_secs(60)).unwrap();
     let seen: Arc<Mutex<Option<(String, String)>>> = Arc::default();
     let s = seen.clone();
     let _tasks = z
@@ -273,7 +273,8 @@ fn under_verification_a_worker_giving_wrong_valid_results_is_caught_named_and_ch
     let child = learner(&cfg, &run, &remote.args());
     // The liar, under worker2's credential: every task answered at once with a result that passes
     // every content check (a plausible return, steps, transitions of Hopper's shapes), and is wrong.
-    let z = client(remote.port, Some(&Credential::read(&remote.workers[2]).unwrap()), 3000).unwrap();
+    let cred = Credential::read(&remote.workers[2]).unwrap();
+    let z = client_within(remote.port, Some(&cred), Duration::from_secs(60)).unwrap();
     let liar = "worker2-dddddddddddd";
     let (z2, told) = (z.clone(), Arc::new(Mutex::new(0u32)));
     let counter = told.clone();

@@ -83,6 +83,7 @@ pub fn resolve_settings(
         cfg.set(o)?;
     }
     cfg.validate()?;
+    cfg.refuse_unused()?;
     Ok(cfg)
 }
 
