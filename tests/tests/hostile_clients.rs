@@ -94,8 +94,8 @@ fn a_client_with_one_workers_credential_can_neither_answer_for_another_nor_stall
     let log = run.with_extension("log");
     let child = learner(&cfg, &run, &remote.args());
     let wlog = dir.join("worker.log");
-    let mut w = remote.worker(0, 0, &wlog);
-    // The attacker holds worker1's credential.
+    // The attacker holds worker1's credential, and is in before the honest worker (a short run
+    // could otherwise end before it connects).
     let cred = Credential::read(&remote.workers[1]).unwrap();
     let z = client_within(remote.port, Some(&cred), Duration::from_secs(60)).expect("worker1 is refused");
     let (liar, sink) = ("worker1-aaaaaaaaaaaa", "worker1-bbbbbbbbbbbb");
@@ -134,6 +134,7 @@ fn a_client_with_one_workers_credential_can_neither_answer_for_another_nor_stall
             }
         })
         .wait();
+    let mut w = remote.worker(0, 0, &wlog);
 
     // Results for every task the run may issue, under the real worker's name, that pass every
     // content check (with and without transitions of Hopper's shapes), and its refusals.
