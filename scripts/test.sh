@@ -38,7 +38,7 @@ status=0
 # Every process the tests start inherits this mark, so that those left behind can be found.
 export AERL_TEST_RUN="tests-$$-$(date +%s%N)"
 # One build serves the tests, `scripts/aerl` and the images: the release profile.
-cargo test --locked --release "$@" ${harness[@]+"${harness[@]}"} 2>&1 | tee "$log" || status=$?
+cargo test --locked --release --no-fail-fast "$@" ${harness[@]+"${harness[@]}"} 2>&1 | tee "$log" || status=$?
 # No learner or worker the tests started may outlive them (those still finishing their last
 # episode after a SIGTERM get 10 s).
 leftovers() {

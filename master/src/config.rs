@@ -86,6 +86,11 @@ impl Mode {
         }
     }
 
+    /// Whether this mode reads `key`.
+    pub fn reads(self, key: &str) -> bool {
+        !self.unused().contains(&key)
+    }
+
     /// The keys this mode does not read.
     fn unused(self) -> &'static [&'static str] {
         // The population's: its size and kinds, ES, crossover, mutation, the adaptive module and

@@ -24,7 +24,8 @@ pub struct GridArgs {
     /// Generations of every run (default: the preset's or the config file's).
     #[arg(long)]
     pub generations: Option<u64>,
-    /// Override one setting in every run (repeatable).
+    /// Override one setting in every run whose mode reads it (repeatable); a key that no run's
+    /// mode reads is refused.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
     #[command(flatten)]
@@ -38,8 +39,30 @@ pub struct GridArgs {
 /// session and one set of workers; finished runs are skipped, interrupted ones resumed.
 pub fn run(args: GridArgs) -> anyhow::Result<()> {
     let assets = assets_dir(&args.assets)?;
+    // Each override goes to the cells whose mode reads its key, and the others say so.
+    let key = |o: &String| o.split_once('=').map_or(o.clone(), |(k, _)| k.trim().to_string());
+    let modes: Vec<(String, crate::config::Mode)> = args
+        .presets
+        .iter()
+        .map(|p| Ok((p.clone(), crate::config::Config::preset(p)?.mode)))
+        .collect::<anyhow::Result<_>>()?;
+    for o in &args.overrides {
+        let (reading, not): (Vec<_>, Vec<_>) = modes.iter().partition(|(_, m)| m.reads(&key(o)));
+        anyhow::ensure!(
+            !reading.is_empty() || modes.is_empty(),
+            "--set {o}: no preset of this grid reads {} ({})",
+            key(o),
+            args.presets.join(", ")
+        );
+        if !not.is_empty() {
+            let names =
+                |v: &[&(String, crate::config::Mode)]| v.iter().map(|(p, _)| p.as_str()).collect::<Vec<_>>().join(", ");
+            eprintln!("aerl grid: --set {o} applies to {} only; {} do(es) not read it", names(&reading), names(&not));
+        }
+    }
     let mut plan = Vec::new();
-    for preset in &args.presets {
+    for (preset, mode) in &modes {
+        let overrides: Vec<String> = args.overrides.iter().filter(|o| mode.reads(&key(o))).cloned().collect();
         for env in &args.envs {
             for &seed in &args.seeds {
                 let cfg = resolve_settings(
@@ -48,7 +71,7 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
                     &Some(env.clone()),
                     Some(seed),
                     args.generations,
-                    &args.overrides,
+                    &overrides,
                 )
                 .with_context(|| format!("grid cell {preset} x {env} x seed {seed}"))?;
                 plan.push(cfg);
