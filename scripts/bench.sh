@@ -33,7 +33,7 @@ shift
 case $name in
     -h | --help | help) usage; exit 0 ;;
     paper | sb3-cells) exec "$root/scripts/bench/$name.sh" "$@" ;;
-    esac | cluster)
+    "esac" | cluster)
         cd "$root"
         . scripts/setup.sh
         cargo build -q --release --locked -p aerl-master -p aerl-worker --bins

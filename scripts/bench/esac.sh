@@ -18,6 +18,7 @@ while [ $# -gt 0 ]; do
         *) echo "usage: scripts/bench.sh esac [--rounds N]" >&2; exit 2 ;;
     esac
 done
+[[ $rounds =~ ^[1-9][0-9]*$ ]] || { echo "scripts/bench.sh esac: --rounds takes a whole number >= 1, got $rounds" >&2; exit 2; }
 # scripts/bench.sh set up, built the binaries and named them.
 aerl=${AERL:?run this through scripts/bench.sh $(basename "$0" .sh)}
 out="$(mktemp -d)"
