@@ -88,16 +88,31 @@ impl Mode {
 
     /// Whether this mode reads `key`.
     pub fn reads(self, key: &str) -> bool {
-        !self.unused().contains(&key)
+        !self.unused().any(|k| k == key)
     }
 
     /// The keys this mode does not read.
-    fn unused(self) -> &'static [&'static str] {
-        // The population's: its size and kinds, ES, crossover, mutation, the adaptive module and
-        // the policy direction (which needs the population's best), its evaluations.
+    fn unused(self) -> impl Iterator<Item = &'static str> {
+        // Read only where both parts run: the adaptive module (`N_RL`, `RL_Flag`), the policy
+        // direction towards the population's best, the phases' catch-up of the generations the
+        // module skipped, the actor's evaluations beside the population's.
+        const BOTH: &[&str] = &[
+            "n_rl",
+            "adaptive",
+            "chi",
+            "l_min",
+            "l_max",
+            "v_b",
+            "v_max",
+            "direction",
+            "kappa",
+            "direction_steps",
+            "sac_catch_up",
+            "actor_eval_every",
+        ];
+        // The population's own: its size and kinds, ES, crossover, mutation, its evaluations.
         const POPULATION: &[&str] = &[
             "n_all",
-            "n_rl",
             "crossover_fraction",
             "crossover_partner",
             "beta_es",
@@ -109,34 +124,12 @@ impl Mode {
             "n_decay",
             "amt_every",
             "amt_clip",
-            "adaptive",
-            "chi",
-            "l_min",
-            "l_max",
-            "v_b",
-            "v_max",
-            "direction",
-            "kappa",
-            "direction_steps",
-            "sac_catch_up",
             "mean_eval_every",
-            "actor_eval_every",
             "diversity_every",
         ];
-        // SAC's: its learner, replay and phases, what steers it (the adaptive module, the policy
-        // direction), its actor's evaluations.
+        // SAC's own: its learner, replay and phases, its actor's evaluations.
         const SAC: &[&str] = &[
             "max_sac_updates",
-            "n_rl",
-            "adaptive",
-            "chi",
-            "l_min",
-            "l_max",
-            "v_b",
-            "v_max",
-            "direction",
-            "kappa",
-            "direction_steps",
             "beta_rl",
             "gamma",
             "tau",
@@ -148,16 +141,15 @@ impl Mode {
             "start_steps_at_once",
             "sac_explore_episodes",
             "sac_updates_per_phase",
-            "sac_catch_up",
             "eval_episodes",
-            "actor_eval_every",
         ];
-        match self {
+        let lists: [&[&str]; 2] = match self {
             // The `sac` preset's own evaluation episodes.
-            Mode::PopulationSac => &["eval_episodes"],
-            Mode::Sac => POPULATION,
-            Mode::Population => SAC,
-        }
+            Mode::PopulationSac => [&["eval_episodes"], &[]],
+            Mode::Sac => [POPULATION, BOTH],
+            Mode::Population => [SAC, BOTH],
+        };
+        lists.into_iter().flatten().copied()
     }
 }
 
@@ -402,7 +394,7 @@ impl Config {
     pub fn refuse_unused(&self) -> anyhow::Result<()> {
         let reference = toml::Table::try_from(Config::preset(self.mode.reference())?)?;
         let mine = toml::Table::try_from(self)?;
-        for &key in self.mode.unused() {
+        for key in self.mode.unused() {
             if mine.get(key) != reference.get(key) {
                 let mode = toml::Value::try_from(self.mode)?;
                 bail!(

@@ -72,6 +72,21 @@ struct Place {
     transposed: bool,
 }
 
+impl Place {
+    /// Where SB3's `k`-th value (row-major in its shape) lies in our vector.
+    fn at(&self, k: usize) -> usize {
+        if !self.transposed {
+            return self.offset + k;
+        }
+        let (o, i) = (self.shape[0], self.shape[1]);
+        self.offset + (k % i) * o + k / i
+    }
+
+    fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+}
+
 #[derive(Clone, Copy)]
 enum Vector {
     Actor,
@@ -116,7 +131,15 @@ fn places(layout: &PolicyLayout) -> Vec<(String, Place)> {
     out
 }
 
-fn vector_mut(state: &mut SacState, v: Vector) -> &mut Vec<f32> {
+fn vector(state: &SacState, v: Vector) -> &[f32] {
+    match v {
+        Vector::Actor => &state.actor,
+        Vector::Critic => &state.critic,
+        Vector::Target => &state.target,
+    }
+}
+
+fn vector_mut(state: &mut SacState, v: Vector) -> &mut [f32] {
     match v {
         Vector::Actor => &mut state.actor,
         Vector::Critic => &mut state.critic,
@@ -136,20 +159,11 @@ fn read(path: &Path) -> anyhow::Result<HashMap<String, Tensor>> {
 
 /// Our state's tensors by SB3's names, each in SB3's layout.
 pub fn as_sb3(layout: &PolicyLayout, state: &SacState) -> HashMap<String, Vec<f64>> {
-    let mut state = state.clone();
     places(layout)
         .into_iter()
         .map(|(name, p)| {
-            let v = vector_mut(&mut state, p.vector);
-            let n: usize = p.shape.iter().product();
-            let values = &v[p.offset..p.offset + n];
-            let out = if p.transposed {
-                let (o, i) = (p.shape[0], p.shape[1]);
-                (0..o * i).map(|k| values[(k % i) * o + k / i] as f64).collect()
-            } else {
-                values.iter().map(|&x| x as f64).collect()
-            };
-            (name, out)
+            let v = vector(state, p.vector);
+            (name, (0..p.len()).map(|k| v[p.at(k)] as f64).collect())
         })
         .collect()
 }
@@ -160,12 +174,9 @@ fn load_sb3(layout: &PolicyLayout, mut state: SacState, inputs: &HashMap<String,
         let t = inputs.get(&format!("init.{name}")).with_context(|| format!("SB3's init has no {name}"))?;
         let got: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
         anyhow::ensure!(got == p.shape, "SB3's {name} is {got:?}, this network's {:?}", p.shape);
-        let values = sb3_values(t);
         let v = vector_mut(&mut state, p.vector);
-        let (o, i) = (p.shape[0], p.shape.get(1).copied().unwrap_or(1));
-        for (k, &x) in values.iter().enumerate() {
-            let at = if p.transposed { (k % i) * o + k / i } else { k };
-            v[p.offset + at] = x as f32;
+        for (k, x) in sb3_values(t).into_iter().enumerate() {
+            v[p.at(k)] = x as f32;
         }
     }
     Ok(state)

@@ -28,12 +28,14 @@ pub(super) fn same(a: &Rollout, b: &Rollout) -> bool {
         && match (&a.transitions, &b.transitions) {
             (None, None) => true,
             (Some(x), Some(y)) => {
-                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                let bits = |a: &[f32], b: &[f32]| {
+                    a.len() == b.len() && a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits())
+                };
                 (x.obs_dim, x.act_dim, &x.terminated) == (y.obs_dim, y.act_dim, &y.terminated)
-                    && bits(&x.obs) == bits(&y.obs)
-                    && bits(&x.act) == bits(&y.act)
-                    && bits(&x.reward) == bits(&y.reward)
-                    && bits(&x.next_obs) == bits(&y.next_obs)
+                    && bits(&x.obs, &y.obs)
+                    && bits(&x.act, &y.act)
+                    && bits(&x.reward, &y.reward)
+                    && bits(&x.next_obs, &y.next_obs)
             }
             _ => false,
         }
