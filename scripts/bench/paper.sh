@@ -36,10 +36,12 @@ on one, aesac 5.9 s a generation (about 10 minutes a cell), esac 6.3 s (11 minut
 hours. Other work on the machine slows the cells down and shows in their wall times.
 
 After each finished cell its policies are evaluated (aerl eval: eval.json) and its small
-outputs (config.toml, metrics.jsonl, eval.json: never checkpoints or policies) copied to --results (default docs/results/paper), and cells found
+outputs (config.toml, metrics.jsonl, eval.json, and provenance.json: the binaries' commit and
+the CPU; never checkpoints or policies) copied to --results (default docs/results/paper), and cells found
 there are restored into --out first, so a new machine continues the grid instead of rerunning it.
 
-AERL_BIN=DIR runs the aerl and aerl-worker binaries in DIR instead of building the working tree.
+AERL_BIN=DIR runs the aerl and aerl-worker binaries in DIR instead of building the working tree;
+DIR/COMMIT (one line: the commit they were built from) goes into each cell's provenance.json.
 EOF
 }
 
@@ -69,6 +71,8 @@ if [ -n "${AERL_BIN:-}" ]; then
 else
     aerl=(scripts/aerl)
 fi
+
+. "$root/scripts/bench/provenance.sh"
 
 preset_of() { sed -n 's/^preset = "\(.*\)"$/\1/p' "$1/config.toml"; }
 
@@ -128,6 +132,7 @@ for seed in "${seed_list[@]}"; do
             "${aerl[@]}" eval "$out/$cell" --episodes 10 >&2
             mkdir -p "$results/$cell"
             cp "$out/$cell/config.toml" "$out/$cell/metrics.jsonl" "$out/$cell/eval.json" "$results/$cell/"
+            provenance "$results/$cell"
         done
     done
 done

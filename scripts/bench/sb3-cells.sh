@@ -38,6 +38,7 @@ for arg in "$@"; do
     done
 done
 
+. "$root/scripts/bench/provenance.sh"
 mkdir -p "$results" "$tmp_root"
 for cell in "${cells[@]}"; do
     task=${cell%%:*} seed=${cell#*:}
@@ -52,6 +53,7 @@ for cell in "${cells[@]}"; do
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$python" "$root/master/benches/sb3_learning.py" \
         --out "$tmp" "$task" "$steps" "$seed" 1 step
     [ -f "$tmp/result.json" ] && [ -s "$tmp/curve.jsonl" ] || { echo "sb3-cells: $name left no result" >&2; exit 1; }
+    provenance "$tmp"
     # The temporary directory may be on another file system: copy beside dest, then rename.
     rm -rf "$dest.incoming"
     cp -r "$tmp" "$dest.incoming"
