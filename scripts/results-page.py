@@ -605,7 +605,7 @@ def fix_before_after(cells):
 
 # (cells, what `aerl plot` draws of them, where each goes under docs/figures)
 FIGURES = [
-    ([f"paper/{p}-HalfCheetah-v5-s{s}" for p in ("aesac", "esac", "sac") for s in SEEDS],
+    ([f"paper/{p}-{t}-s{s}" for p in ("aesac", "esac", "sac") for t in TASKS for s in SEEDS],
      ["return_vs_steps", "return_vs_updates", "return_vs_time", "population", "adaptive"], "paper"),
     ([f"paper/{p}-{t}-s{s}" for p in ("aesac", "esac") for t in ("Hopper-v5", "Walker2d-v5", "Swimmer-v5") for s in SEEDS],
      ["kinds"], "paper"),
