@@ -83,7 +83,7 @@ fn population(log: &Log) -> (Vec<EvalTask>, Vec<Rollout>) {
     let mut tasks = Vec::new();
     let mut out = Vec::new();
     for (t, r) in log.borrow_mut().drain(..) {
-        if t.iter().all(|t| t.mode == Mode::Deterministic && t.lambda > 0.0) {
+        if t.iter().all(|t| t.episode.mode == Mode::Deterministic && t.episode.lambda > 0.0) {
             tasks.extend(t);
             out.extend(r);
         }
@@ -95,8 +95,9 @@ fn population(log: &Log) -> (Vec<EvalTask>, Vec<Rollout>) {
 fn complete_pairs(tasks: &[EvalTask]) -> Vec<usize> {
     (0..tasks.len())
         .filter(|&i| {
-            let mates: Vec<usize> = (0..tasks.len()).filter(|&j| tasks[j].noise_seed == tasks[i].noise_seed).collect();
-            mates.len() == 2 && tasks[mates[0]].sign == -tasks[mates[1]].sign
+            let mates: Vec<usize> =
+                (0..tasks.len()).filter(|&j| tasks[j].episode.noise_seed == tasks[i].episode.noise_seed).collect();
+            mates.len() == 2 && tasks[mates[0]].episode.sign == -tasks[mates[1]].episode.sign
         })
         .collect()
 }
@@ -115,14 +116,17 @@ fn mirrored_pairs_share_their_base_and_their_episode_seed() {
             // N_ALL = 10 with N_CX = 4: at least the crossover pairs and one ES pair.
             assert!(pairs.len() >= 6, "generation {g}: only {} individuals in complete pairs", pairs.len());
             for &i in &pairs {
-                let j = *pairs.iter().find(|&&j| j != i && tasks[j].noise_seed == tasks[i].noise_seed).unwrap();
+                let j = *pairs
+                    .iter()
+                    .find(|&&j| j != i && tasks[j].episode.noise_seed == tasks[i].episode.noise_seed)
+                    .unwrap();
                 assert_eq!(
                     tasks[i].blob[..],
                     tasks[j].blob[..],
                     "generation {g}: the pair {i}, {j} mutates two different bases"
                 );
                 assert_eq!(
-                    tasks[i].env_seed == tasks[j].env_seed,
+                    tasks[i].episode.env_seed == tasks[j].episode.env_seed,
                     shared,
                     "generation {g}: the pair {i}, {j} with shared_episode_seed = {shared}"
                 );
@@ -187,7 +191,12 @@ fn rebuild_every_base(partner: CrossoverPartner) {
             }
             crossover_recipes += 1;
             let mut exact = vec![0f32; n];
-            aerl_proto::noise::perturb(&task.blob[..n], task.noise_seed, task.sign * task.lambda, &mut exact);
+            aerl_proto::noise::perturb(
+                &task.blob[..n],
+                task.episode.noise_seed,
+                task.episode.sign * task.episode.lambda,
+                &mut exact,
+            );
             previous.push(bits(&exact));
             let rebuilt = recipe.build(&layout).unwrap();
             assert_eq!(
@@ -197,12 +206,17 @@ fn rebuild_every_base(partner: CrossoverPartner) {
             );
             // The individual itself, as a worker mutates it and as the learner ranks it.
             let mut worker = vec![0f32; n];
-            aerl_proto::noise::perturb(&rebuilt[..n], task.noise_seed, task.sign * task.lambda, &mut worker);
+            aerl_proto::noise::perturb(
+                &rebuilt[..n],
+                task.episode.noise_seed,
+                task.episode.sign * task.episode.lambda,
+                &mut worker,
+            );
             let mut learner = vec![0f32; n];
-            NoiseTable::new([task.noise_seed], n).perturb(
+            NoiseTable::new([task.episode.noise_seed], n).perturb(
                 &task.blob[..n],
-                task.noise_seed,
-                task.sign * task.lambda,
+                task.episode.noise_seed,
+                task.episode.sign * task.episode.lambda,
                 &mut learner,
             );
             assert_eq!(bits(&worker), bits(&learner), "generation {g}, task {i}: the individuals differ");
@@ -311,7 +325,7 @@ fn the_es_update_takes_complete_pairs_only_for_every_n_rl() {
             );
 
             let dim = before.mean.len();
-            let noise = NoiseTable::new(tasks.iter().map(|t| t.noise_seed), dim);
+            let noise = NoiseTable::new(tasks.iter().map(|t| t.episode.noise_seed), dim);
             let mut want = before.mean.clone();
             let mut adam = Adam::new(dim, cfg.beta_es);
             if !members.is_empty() {
@@ -320,8 +334,8 @@ fn the_es_update_takes_complete_pairs_only_for_every_n_rl() {
                     .iter()
                     .zip(&u)
                     .map(|(&i, &utility)| Member {
-                        seed: tasks[i].noise_seed,
-                        sign: tasks[i].sign,
+                        seed: tasks[i].episode.noise_seed,
+                        sign: tasks[i].episode.sign,
                         utility,
                         moved: None,
                     })
@@ -341,7 +355,12 @@ fn the_es_update_takes_complete_pairs_only_for_every_n_rl() {
             for (k, elite) in after.elites.iter().enumerate() {
                 let i = order[k];
                 let mut exact = vec![0f32; dim];
-                noise.perturb(&tasks[i].blob[..dim], tasks[i].noise_seed, tasks[i].sign * tasks[i].lambda, &mut exact);
+                noise.perturb(
+                    &tasks[i].blob[..dim],
+                    tasks[i].episode.noise_seed,
+                    tasks[i].episode.sign * tasks[i].episode.lambda,
+                    &mut exact,
+                );
                 assert!(*elite == exact, "{label}: elite {k} is not individual {i}'s exact parameters");
             }
         }
@@ -400,7 +419,7 @@ fn start_steps_at_once_fills_the_replay_in_the_first_phase() {
         let random: Vec<usize> = log
             .borrow()
             .iter()
-            .filter(|(tasks, _)| tasks.iter().all(|t| t.mode == Mode::Random))
+            .filter(|(tasks, _)| tasks.iter().all(|t| t.episode.mode == Mode::Random))
             .flat_map(|(_, out)| out.iter().map(|r| r.steps as usize))
             .collect();
         let steps: usize = random.iter().sum();

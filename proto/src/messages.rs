@@ -123,17 +123,35 @@ pub struct TaskSpec {
     pub layout: PolicyLayout,
     /// The base parameters: a blob, or how to make them from blobs.
     pub base: Recipe<BlobId>,
+    /// The episode to run of the policy made from the base.
+    pub episode: Episode,
+}
+
+/// One episode of a policy made from a base `b`: `theta = b + s * lambda * eps(noise_seed)`,
+/// its actions chosen by `mode`, from the episode seed `env_seed`. The same settings travel in a
+/// [`TaskSpec`] and drive the worker's rollout. (On the wire its fields follow the task's
+/// others in this order, as they always have.)
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Episode {
     /// Seed of the mutation noise `eps`.
     pub noise_seed: u64,
     /// Mirror sign `s`, +1 or -1.
     pub sign: f32,
-    /// Mutation rate `lambda`; 0 runs the blob as it is.
+    /// Mutation rate `lambda`; 0 runs the base as it is.
     pub lambda: f32,
+    /// How actions are chosen.
     pub mode: Mode,
-    /// Seed of the episode (reset noise, action noise of `Stochastic`/`Random`).
+    /// Seed of the episode: the reset noise, and the action noise of `Stochastic`/`Random`.
     pub env_seed: u64,
     /// Whether to return the transitions.
     pub record: bool,
+}
+
+impl Episode {
+    /// An episode of the base as it is (no mutation).
+    pub fn unmutated(mode: Mode, env_seed: u64, record: bool) -> Self {
+        Episode { noise_seed: 0, sign: 1.0, lambda: 0.0, mode, env_seed, record }
+    }
 }
 
 /// A worker's answer to one task.
@@ -220,7 +238,7 @@ impl TaskSpec {
     /// individual or an actor blob otherwise.
     pub fn base_fits(&self, len: usize) -> bool {
         let l = self.layout;
-        match self.mode {
+        match self.episode.mode {
             Mode::Stochastic => len == l.actor_len(),
             _ => len == l.individual_len() || len == l.actor_len(),
         }
@@ -229,11 +247,12 @@ impl TaskSpec {
     /// Checks the fields a receiver cannot trust: sign, lambda, layout size, the base's recipe.
     pub fn check(&self) -> Result<(), WireError> {
         let bad = |m: String| Err(WireError::Invalid(m));
-        if self.sign != 1.0 && self.sign != -1.0 {
-            return bad(format!("task {}: sign must be +1 or -1, got {}", self.id, self.sign));
+        let e = &self.episode;
+        if e.sign != 1.0 && e.sign != -1.0 {
+            return bad(format!("task {}: sign must be +1 or -1, got {}", self.id, e.sign));
         }
-        if !self.lambda.is_finite() || self.lambda < 0.0 {
-            return bad(format!("task {}: lambda must be finite and >= 0, got {}", self.id, self.lambda));
+        if !e.lambda.is_finite() || e.lambda < 0.0 {
+            return bad(format!("task {}: lambda must be finite and >= 0, got {}", self.id, e.lambda));
         }
         let l = self.layout;
         let dims_ok = (1..=4096).contains(&l.obs_dim) && (1..=256).contains(&l.act_dim);
@@ -261,7 +280,7 @@ impl Outcome {
         if *steps == 0 || *steps > MAX_EPISODE_STEPS {
             return bad(format!("{steps} steps; an episode has 1..={MAX_EPISODE_STEPS}"));
         }
-        match (task.record, transitions) {
+        match (task.episode.record, transitions) {
             (false, None) => Ok(()),
             (false, Some(_)) => bad("transitions that were not asked for".into()),
             (true, None) => bad("no transitions, though they were asked for".into()),
@@ -302,12 +321,14 @@ mod tests {
                 Recipe::blob(BlobId::of(&[3.0])),
                 4,
             ),
-            noise_seed: 5,
-            sign: -1.0,
-            lambda: 0.01,
-            mode: Mode::Deterministic,
-            env_seed: 7,
-            record,
+            episode: Episode {
+                noise_seed: 5,
+                sign: -1.0,
+                lambda: 0.01,
+                mode: Mode::Deterministic,
+                env_seed: 7,
+                record,
+            },
         }
     }
 
@@ -426,10 +447,10 @@ mod tests {
     fn task_checks() {
         assert!(spec(false).check().is_ok());
         let mut s = spec(false);
-        s.sign = 0.5;
+        s.episode.sign = 0.5;
         assert!(s.check().is_err());
         let mut s = spec(false);
-        s.lambda = f32::NAN;
+        s.episode.lambda = f32::NAN;
         assert!(s.check().is_err());
         let mut s = spec(false);
         s.layout.hidden = [1 << 20, 4];

@@ -286,7 +286,7 @@ fn under_verification_a_worker_giving_wrong_valid_results_is_caught_named_and_ch
                 return;
             };
             let (o, a, n) = (spec.layout.obs_dim, spec.layout.act_dim, 7);
-            let transitions = spec.record.then(|| Transitions {
+            let transitions = spec.episode.record.then(|| Transitions {
                 obs_dim: o,
                 act_dim: a,
                 obs: vec![0.0; n * o],

@@ -22,7 +22,8 @@ fn text(out: &Output) -> String {
 
 /// The mean of an evaluated policy's episode returns, from its `returns` list.
 fn episodes_mean(eval: &serde_json::Value, policy: &str) -> f64 {
-    let returns: Vec<f64> = eval["policies"][policy]["returns"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let returns: Vec<f64> =
+        eval["policies"][policy]["returns"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     returns.iter().sum::<f64>() / returns.len() as f64
 }
 
@@ -68,8 +69,11 @@ fn a_table_is_rebuilt_from_its_cells_and_a_stale_one_is_named() {
             }
         }
     }
-    std::fs::write(results.join("paper/esac-Hopper-v5-s1/provenance.json"), r#"{"code": "abc1234", "machine": "Test CPU (2 cores)"}"#)
-        .unwrap();
+    std::fs::write(
+        results.join("paper/esac-Hopper-v5-s1/provenance.json"),
+        r#"{"code": "abc1234", "machine": "Test CPU (2 cores)"}"#,
+    )
+    .unwrap();
     let page = tmp.join("page.md");
     std::fs::write(&page, "# A page\n\nBefore.\n\n<!-- table table2 -->\n<!-- /table -->\n\nAfter.\n").unwrap();
     let args = |check: bool| {
@@ -87,12 +91,16 @@ fn a_table_is_rebuilt_from_its_cells_and_a_stale_one_is_named() {
     let out = run(false);
     assert!(out.status.success(), "{}", text(&out));
     let written = std::fs::read_to_string(&page).unwrap();
-    assert!(written.starts_with("# A page\n\nBefore.\n\n<!-- table table2 -->\n| task |") && written.ends_with("<!-- /table -->\n\nAfter.\n"));
+    assert!(
+        written.starts_with("# A page\n\nBefore.\n\n<!-- table table2 -->\n| task |")
+            && written.ends_with("<!-- /table -->\n\nAfter.\n")
+    );
     for preset in ["aesac", "esac", "sac"] {
         let means: Vec<f64> = [0, 1]
             .iter()
             .map(|s| {
-                let eval = std::fs::read_to_string(results.join(format!("paper/{preset}-Hopper-v5-s{s}/eval.json"))).unwrap();
+                let eval =
+                    std::fs::read_to_string(results.join(format!("paper/{preset}-Hopper-v5-s{s}/eval.json"))).unwrap();
                 episodes_mean(&serde_json::from_str(&eval).unwrap(), "actor")
             })
             .collect();
@@ -101,10 +109,17 @@ fn a_table_is_rebuilt_from_its_cells_and_a_stale_one_is_named() {
         let [mean, lo, hi] = spread(&cells[6]);
         let want = [(means[0] + means[1]) / 2.0, means[0].min(means[1]), means[0].max(means[1])];
         for (got, want) in [mean, lo, hi].iter().zip(want) {
-            assert!((got - want).abs() <= 0.051, "{preset}'s actor column {:?} against the episodes' {want:.2}", cells[6]);
+            assert!(
+                (got - want).abs() <= 0.051,
+                "{preset}'s actor column {:?} against the episodes' {want:.2}",
+                cells[6]
+            );
         }
     }
-    assert!(written.contains("abc1234 on Test CPU (2 cores) (1)"), "the stamp does not name the cell's provenance:\n{written}");
+    assert!(
+        written.contains("abc1234 on Test CPU (2 cores) (1)"),
+        "the stamp does not name the cell's provenance:\n{written}"
+    );
     assert!(written.contains("provenance unrecorded (5)"), "the other cells' provenance is not unrecorded:\n{written}");
     assert!(!written.contains("HalfCheetah-v5 |"), "a task without cells got rows");
     let out = run(true);

@@ -18,7 +18,7 @@ use std::time::Instant;
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
-use aerl_worker::{Env, EnvId, Mode, Roller, RolloutRequest};
+use aerl_worker::{Env, EnvId, Episode, Mode, Roller, RolloutRequest};
 
 /// Rounds of (rollout, bare) measurements; the best of each is reported.
 const ROUNDS: usize = 5;
@@ -131,7 +131,9 @@ fn main() {
         // Rebuilding a mutated individual from its seed (once per rollout in a generation).
         let t0 = Instant::now();
         for s in 0..20 {
-            roller.prepare(&RolloutRequest { noise_seed: s, lambda: 0.05, ..req }).unwrap();
+            roller
+                .prepare(&RolloutRequest { episode: Episode { noise_seed: s, lambda: 0.05, ..req.episode }, ..req })
+                .unwrap();
         }
         let rebuild_ms = t0.elapsed().as_secs_f64() * 1e3 / 20.0;
         // The forward alone, one observation after another, beside the physics of one env step.

@@ -17,4 +17,4 @@ pub mod signals;
 pub use env::{Env, EnvError, StepOutcome};
 pub use envs::{EnvId, RewardTerms};
 pub use policy::{Policy, Simd};
-pub use rollout::{Mode, Roller, Rollout, RolloutError, RolloutRequest, Transitions};
+pub use rollout::{Episode, Mode, Roller, Rollout, RolloutError, RolloutRequest, Transitions};

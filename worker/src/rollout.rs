@@ -3,36 +3,26 @@
 //! of steps, and optionally the transitions `(s, a, r, s', terminated)` as `f32`.
 
 use aerl_proto::layout::{PolicyLayout, scale_action};
-pub use aerl_proto::messages::{Mode, Transitions};
+pub use aerl_proto::messages::{Episode, Mode, Transitions};
 use aerl_proto::noise::{NoiseRng, derive_seed, perturb};
 
 use crate::env::{Env, EnvError};
 use crate::policy::{Policy, PolicyError};
 
-/// What to roll out. `B` holds the base blob: a borrowed `&[f32]`, or a shared `Arc<[f32]>`
-/// when the request is queued.
+/// What to roll out: an episode of the policy made from `blob`. `B` holds the base blob: a
+/// borrowed `&[f32]`, or a shared `Arc<[f32]>` when the request is queued.
 #[derive(Clone, Copy, Debug)]
 pub struct RolloutRequest<B> {
     /// Base parameters: an individual or a SAC actor blob (see [`aerl_proto::layout`]).
     pub blob: B,
-    /// Seed of the mutation noise `eps`.
-    pub noise_seed: u64,
-    /// Mirror sign `s`, +1 or -1.
-    pub sign: f32,
-    /// Mutation rate `lambda`; 0 runs the blob as it is.
-    pub lambda: f32,
-    /// How actions are chosen.
-    pub mode: Mode,
-    /// Seed of the episode: the reset noise, and the action noise of `Stochastic`/`Random`.
-    pub env_seed: u64,
-    /// Whether to return the transitions.
-    pub record: bool,
+    /// How the policy is made from the blob, and how its episode runs.
+    pub episode: Episode,
 }
 
 impl<B> RolloutRequest<B> {
     /// An episode of `blob` as it is (no mutation).
     pub fn unmutated(blob: B, mode: Mode, env_seed: u64, record: bool) -> Self {
-        RolloutRequest { blob, noise_seed: 0, sign: 1.0, lambda: 0.0, mode, env_seed, record }
+        RolloutRequest { blob, episode: Episode::unmutated(mode, env_seed, record) }
     }
 }
 
@@ -105,24 +95,26 @@ impl Roller {
     /// [`Roller::episode`].
     pub fn run<B: AsRef<[f32]>>(&mut self, req: &RolloutRequest<B>) -> Result<Rollout, RolloutError> {
         self.prepare(req)?;
-        self.episode(req.mode, req.env_seed, req.record)
+        let e = req.episode;
+        self.episode(e.mode, e.env_seed, e.record)
     }
 
     /// Checks the request and builds its policy `blob + s * lambda * eps(seed)` (nothing to build
     /// for `Random`).
     pub fn prepare<B: AsRef<[f32]>>(&mut self, req: &RolloutRequest<B>) -> Result<(), RolloutError> {
-        if req.sign != 1.0 && req.sign != -1.0 {
-            return Err(RolloutError::BadSign(req.sign));
+        let e = req.episode;
+        if e.sign != 1.0 && e.sign != -1.0 {
+            return Err(RolloutError::BadSign(e.sign));
         }
-        if !req.lambda.is_finite() || req.lambda < 0.0 {
-            return Err(RolloutError::BadLambda(req.lambda));
+        if !e.lambda.is_finite() || e.lambda < 0.0 {
+            return Err(RolloutError::BadLambda(e.lambda));
         }
         let l = self.layout;
         let blob = req.blob.as_ref();
-        if req.mode == Mode::Stochastic && blob.len() != l.actor_len() {
+        if e.mode == Mode::Stochastic && blob.len() != l.actor_len() {
             return Err(RolloutError::NeedsActor { actor: l.actor_len(), got: blob.len() });
         }
-        if req.mode != Mode::Random {
+        if e.mode != Mode::Random {
             self.build_policy(req)?;
         }
         Ok(())
@@ -210,12 +202,13 @@ impl Roller {
             return Err(PolicyError::BlobLength { got: blob.len(), individual, actor }.into());
         }
         // Deterministic runs the individual (trunk + mean); Stochastic keeps the log-std head.
-        let keep = if req.mode == Mode::Stochastic { blob.len() } else { n };
+        let e = req.episode;
+        let keep = if e.mode == Mode::Stochastic { blob.len() } else { n };
         self.params.resize(keep, 0.0);
-        if req.lambda == 0.0 {
+        if e.lambda == 0.0 {
             self.params[..n].copy_from_slice(&blob[..n]);
         } else {
-            perturb(&blob[..n], req.noise_seed, req.sign * req.lambda, &mut self.params[..n]);
+            perturb(&blob[..n], e.noise_seed, e.sign * e.lambda, &mut self.params[..n]);
         }
         self.params[n..keep].copy_from_slice(&blob[n..keep]);
         match self.policy.as_mut() {

@@ -313,7 +313,11 @@ impl Slots {
         }
         let blob = self.base(run, &spec.base, &l)?;
         if !spec.base_fits(blob.len()) {
-            return Err(format!("a base of {} values does not fit layout {l:?} in mode {:?}", blob.len(), spec.mode));
+            return Err(format!(
+                "a base of {} values does not fit layout {l:?} in mode {:?}",
+                blob.len(),
+                spec.episode.mode
+            ));
         }
         let roller = match rollers.entry((id, l)) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
@@ -322,15 +326,7 @@ impl Slots {
                 v.insert(Roller::new(env, l))
             }
         };
-        let req = RolloutRequest {
-            blob: &blob[..],
-            noise_seed: spec.noise_seed,
-            sign: spec.sign,
-            lambda: spec.lambda,
-            mode: spec.mode,
-            env_seed: spec.env_seed,
-            record: spec.record,
-        };
+        let req = RolloutRequest { blob: &blob[..], episode: spec.episode };
         let r = roller.run(&req).map_err(|e| e.to_string())?;
         if !self.step_sleep.is_zero() {
             std::thread::sleep(self.step_sleep * r.steps);

@@ -3,7 +3,7 @@
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::{fill_standard_normal, perturb};
-use aerl_worker::{Env, EnvId, Mode, Policy, Roller, RolloutError, RolloutRequest};
+use aerl_worker::{Env, EnvId, Episode, Mode, Policy, Roller, RolloutError, RolloutRequest};
 
 fn roller(env: EnvId) -> Roller {
     let assets = std::path::PathBuf::from(std::env::var_os("AERL_ASSETS").expect("run through scripts/test.sh"));
@@ -17,8 +17,13 @@ fn blob(layout: PolicyLayout, actor: bool, seed: u64) -> Vec<f32> {
     b
 }
 
+/// The tests' episode: seed 5's noise at lambda 0.05, episode seed 9, transitions recorded.
+fn episode(mode: Mode) -> Episode {
+    Episode { noise_seed: 5, sign: 1.0, lambda: 0.05, mode, env_seed: 9, record: true }
+}
+
 fn req(blob: &[f32], mode: Mode) -> RolloutRequest<&[f32]> {
-    RolloutRequest { blob, noise_seed: 5, sign: 1.0, lambda: 0.05, mode, env_seed: 9, record: true }
+    RolloutRequest { blob, episode: episode(mode) }
 }
 
 #[test]
@@ -29,12 +34,16 @@ fn same_request_same_bits_and_mirrors_differ() {
     let again = r.run(&req(&b, Mode::Deterministic)).unwrap();
     assert_eq!(a, again);
     assert_eq!(a.steps, 1000);
-    let mirror = r.run(&RolloutRequest { sign: -1.0, ..req(&b, Mode::Deterministic) }).unwrap();
+    let mirror = r
+        .run(&RolloutRequest { blob: &b[..], episode: Episode { sign: -1.0, ..episode(Mode::Deterministic) } })
+        .unwrap();
     assert_ne!(a.fitness, mirror.fitness);
     // The rollout runs exactly base + s * lambda * eps(seed): rebuilding it by hand gives the same episode.
     let mut theta = vec![0f32; b.len()];
     perturb(&b, 5, 0.05, &mut theta);
-    let by_hand = r.run(&RolloutRequest { lambda: 0.0, ..req(&theta, Mode::Deterministic) }).unwrap();
+    let by_hand = r
+        .run(&RolloutRequest { blob: &theta[..], episode: Episode { lambda: 0.0, ..episode(Mode::Deterministic) } })
+        .unwrap();
     assert_eq!(by_hand, a);
 }
 
@@ -67,7 +76,9 @@ fn stochastic_actions_follow_the_actor_and_random_ignores_it() {
     let layout = r.layout();
     let b = blob(layout, true, 3);
     let s1 = r.run(&req(&b, Mode::Stochastic)).unwrap();
-    let s2 = r.run(&RolloutRequest { env_seed: 10, ..req(&b, Mode::Stochastic) }).unwrap();
+    let s2 = r
+        .run(&RolloutRequest { blob: &b[..], episode: Episode { env_seed: 10, ..episode(Mode::Stochastic) } })
+        .unwrap();
     assert_ne!(s1.fitness, s2.fitness, "a new episode seed draws new action noise");
     // The first stochastic action is tanh(mean + std * eps) of the first observation.
     let tr = s1.transitions.unwrap();
@@ -94,11 +105,14 @@ fn refuses_what_it_cannot_run() {
     assert!(matches!(r.run(&req(&ind, Mode::Stochastic)), Err(RolloutError::NeedsActor { .. })));
     assert!(matches!(r.run(&req(&ind[1..], Mode::Deterministic)), Err(RolloutError::Policy(_))));
     assert!(matches!(
-        r.run(&RolloutRequest { sign: 0.5, ..req(&ind, Mode::Deterministic) }),
+        r.run(&RolloutRequest { blob: &ind[..], episode: Episode { sign: 0.5, ..episode(Mode::Deterministic) } }),
         Err(RolloutError::BadSign(_))
     ));
     assert!(matches!(
-        r.run(&RolloutRequest { lambda: f32::NAN, ..req(&ind, Mode::Deterministic) }),
+        r.run(&RolloutRequest {
+            blob: &ind[..],
+            episode: Episode { lambda: f32::NAN, ..episode(Mode::Deterministic) }
+        }),
         Err(RolloutError::BadLambda(_))
     ));
     let mut nan = ind.clone();

@@ -39,17 +39,16 @@ impl<E: Evaluator> Trainer<E> {
         for &i in held {
             let task = &mut tasks[i];
             let base = &task.blob[..n];
-            let scale = task.sign * task.lambda;
+            let e = task.episode;
             let mut start = vec![0f32; n];
-            perturb(base, task.noise_seed, scale, &mut start);
+            perturb(base, e.noise_seed, e.sign * e.lambda, &mut start);
             let (theta, [before, after]) = sac.actor_steps(&start, self.cfg.cem_rl_steps, || {
                 replay.sample_with(&mut rng, self.cfg.batch_size, sac.device)
             });
             gain += before - after;
-            let lambda = task.lambda;
-            taken.moved[i] = Some(theta.iter().zip(base).map(|(t, b)| (t - b) / lambda).collect());
+            taken.moved[i] = Some(theta.iter().zip(base).map(|(t, b)| (t - b) / e.lambda).collect());
             task.blob = Base::from(theta);
-            task.lambda = 0.0;
+            task.episode.lambda = 0.0;
         }
         taken.seconds = Some(started.elapsed().as_secs_f64());
         taken.q_gain = Some(gain / held.len() as f64);

@@ -3,7 +3,7 @@
 //! its ES and crossover tasks go out at once, since they do not depend on the SAC phase.
 
 use aerl_proto::noise::NoiseRng;
-use aerl_worker::Mode;
+use aerl_worker::{Episode, Mode};
 
 use super::Trainer;
 use crate::algo::population::{Composition, Kind, Slot};
@@ -61,15 +61,15 @@ impl<E: Evaluator> Trainer<E> {
                 let (blob, noise_seed, pair_env_seed) = &groups[slot.kind as usize][slot.group];
                 // Without a shared episode seed, the `-eps` half of a pair draws its own.
                 let own = !cfg.shared_episode_seed && slot.sign < 0.0;
-                EvalTask {
-                    blob: blob.clone(),
+                let episode = Episode {
                     noise_seed: *noise_seed,
                     sign: slot.sign,
                     lambda: if copies { 0.0 } else { lambda },
                     mode: if copies { Mode::Stochastic } else { Mode::Deterministic },
                     env_seed: if own { self.env_rng.next_u64() } else { *pair_env_seed },
                     record,
-                }
+                };
+                EvalTask { blob: blob.clone(), episode }
             })
             .collect();
         let held: Vec<usize> = match (cfg.cem_rl_steps, &self.sac) {

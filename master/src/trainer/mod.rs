@@ -308,7 +308,7 @@ impl<E: Evaluator> Trainer<E> {
         };
         // eps of every individual, made while the workers run them: the ES gradient and the
         // elites need them once the results are in.
-        let noise = NoiseTable::new(tasks.iter().map(|t| t.noise_seed), n);
+        let noise = NoiseTable::new(tasks.iter().map(|t| t.episode.noise_seed), n);
         // The generation's batches together: none is delivered (ranked, or fed to the replay)
         // while a worker could still be caught giving a wrong result in another.
         let (has_held, has_mean, has_actor) = (held_batch.is_some(), mean_eval.is_some(), actor_eval.is_some());
@@ -336,7 +336,8 @@ impl<E: Evaluator> Trainer<E> {
         // Exact parameters of an individual: its base plus its mutation.
         let exact = |i: usize| {
             let mut theta = vec![0f32; n];
-            noise.perturb(&tasks[i].blob[..n], tasks[i].noise_seed, tasks[i].sign * tasks[i].lambda, &mut theta);
+            let e = tasks[i].episode;
+            noise.perturb(&tasks[i].blob[..n], e.noise_seed, e.sign * e.lambda, &mut theta);
             theta
         };
         let every = self.cfg.diversity_every;
@@ -387,8 +388,8 @@ impl<E: Evaluator> Trainer<E> {
             .iter()
             .zip(&u)
             .map(|(&i, &utility)| Member {
-                seed: tasks[i].noise_seed,
-                sign: tasks[i].sign,
+                seed: tasks[i].episode.noise_seed,
+                sign: tasks[i].episode.sign,
                 utility,
                 moved: steps.moved[i].as_deref(),
             })
@@ -409,12 +410,12 @@ impl<E: Evaluator> Trainer<E> {
             .iter()
             .take(comp.groups(Kind::Crossover))
             .map(|&i| {
-                let (task, scale) = (&tasks[i], tasks[i].sign * tasks[i].lambda);
+                let (task, scale) = (&tasks[i], tasks[i].episode.sign * tasks[i].episode.lambda);
                 // A stepped individual is its blob, unmutated.
                 if scale == 0.0 {
                     task.blob.clone()
                 } else {
-                    task.blob.mutated(task.noise_seed, scale, exact(i), elite_steps)
+                    task.blob.mutated(task.episode.noise_seed, scale, exact(i), elite_steps)
                 }
             })
             .collect();

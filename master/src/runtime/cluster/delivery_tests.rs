@@ -7,7 +7,7 @@ use std::sync::Mutex;
 use std::sync::mpsc::{Receiver, channel};
 
 use aerl_proto::layout::PolicyLayout;
-use aerl_proto::messages::{BlobId, Mode};
+use aerl_proto::messages::{BlobId, Episode, Mode};
 use aerl_proto::recipe::Recipe;
 
 use super::*;
@@ -49,12 +49,7 @@ fn spec(id: u64) -> TaskSpec {
         env_set: env_set_id(),
         layout: PolicyLayout::paper(11, 3),
         base: Recipe::blob(BlobId(7)),
-        noise_seed: id,
-        sign: 1.0,
-        lambda: 0.0,
-        mode: Mode::Deterministic,
-        env_seed: id,
-        record: false,
+        episode: Episode { noise_seed: id, ..Episode::unmutated(Mode::Deterministic, id, false) },
     }
 }
 

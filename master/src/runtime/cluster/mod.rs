@@ -343,12 +343,7 @@ impl Evaluator for Cluster {
                 env_set: env_set_id(),
                 layout: self.layout,
                 base,
-                noise_seed: t.noise_seed,
-                sign: t.sign,
-                lambda: t.lambda,
-                mode: t.mode,
-                env_seed: t.env_seed,
-                record: t.record,
+                episode: t.episode,
             });
             self.next_task += 1;
         }
