@@ -28,7 +28,7 @@ fn episodes_mean(eval: &serde_json::Value, policy: &str) -> f64 {
 }
 
 /// The cells of one table row (`| task | preset | ...`), without Markdown bold.
-fn row<'a>(page: &'a str, task: &str, preset: &str) -> Vec<String> {
+fn row(page: &str, task: &str, preset: &str) -> Vec<String> {
     let line = page
         .lines()
         .find(|l| l.starts_with(&format!("| {task} | {preset} |")))
@@ -40,7 +40,7 @@ fn row<'a>(page: &'a str, task: &str, preset: &str) -> Vec<String> {
 fn spread(cell: &str) -> [f64; 3] {
     let nums: Vec<f64> = cell
         .replace('−', "-")
-        .split(|c: char| c == '[' || c == ']' || c == ',' || c == ' ')
+        .split(['[', ']', ',', ' '])
         .filter(|s| !s.is_empty())
         .map(|s| s.parse().unwrap_or_else(|_| panic!("not a number in {cell:?}")))
         .collect();
