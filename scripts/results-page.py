@@ -102,10 +102,10 @@ class Cells:
             code, machine = self.cache[name]["provenance"]
             groups.setdefault((code, machine), []).append(name)
         self.used = []
-        parts = [f"{code} on {machine} ({len(names)})" if machine != "unrecorded"
-                 else f"{code}, machine unrecorded ({len(names)})" if code != "unrecorded" else f"provenance unrecorded ({len(names)})"
+        parts = [(f"{code} on {machine}" if machine != "unrecorded" else f"{code}, machine unrecorded" if code != "unrecorded"
+                  else "provenance unrecorded") + f": {len(names)}"
                  for (code, machine), names in sorted(groups.items(), key=lambda kv: (-len(kv[1]), kv[0]))]
-        return "<sub>Code and machine of its cells (how many): " + "; ".join(parts) + ". Rebuilt by `scripts/results-page.py`.</sub>"
+        return "<sub>Cells by code and machine: " + "; ".join(parts) + ". Rebuilt by `scripts/results-page.py`.</sub>"
 
 
 # ---- numbers as the page writes them ----

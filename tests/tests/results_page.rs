@@ -117,10 +117,10 @@ fn a_table_is_rebuilt_from_its_cells_and_a_stale_one_is_named() {
         }
     }
     assert!(
-        written.contains("abc1234 on Test CPU (4 cores) (1)"),
+        written.contains("abc1234 on Test CPU (4 cores): 1"),
         "the stamp does not name the cell's provenance:\n{written}"
     );
-    assert!(written.contains("provenance unrecorded (5)"), "the other cells' provenance is not unrecorded:\n{written}");
+    assert!(written.contains("provenance unrecorded: 5"), "the other cells' provenance is not unrecorded:\n{written}");
     assert!(!written.contains("HalfCheetah-v5 |"), "a task without cells got rows");
     let out = run(true);
     assert!(out.status.success(), "a freshly rebuilt page failed --check:\n{}", text(&out));
