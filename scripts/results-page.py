@@ -410,6 +410,22 @@ def sb3_other_tasks(cells):
     return table(["task", "seed", "our `sac`", "SB3's SAC", "ours − SB3"], rows)
 
 
+@builder("sb3-order")
+def sb3_order(cells):
+    rows = []
+    folder = os.path.join(cells.results, "sb3-episode")
+    names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
+    for name in names:
+        episode = cells.get(f"sb3-episode/{name}")
+        if episode is None or "result" not in episode:
+            continue
+        task, seed = episode["result"]["task"], episode["result"]["seed"]
+        ours = policy(cells.get(f"paper/sac-{task}-s{seed}"), "actor")
+        step = sb3_return(cells.get(f"sb3/{task}-s{seed}"))
+        rows.append([task, seed, num(ours), num(step), num(episode["result"]["return"])])
+    return table(["task", "seed", "our `sac`", "SB3's SAC, its order", "SB3's SAC, our order (`--order episode`)"], rows)
+
+
 @builder("sb3-signals")
 def sb3_signals(cells):
     rows = []
