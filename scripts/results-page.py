@@ -426,6 +426,24 @@ def sb3_order(cells):
     return table(["task", "seed", "our `sac`", "SB3's SAC, its order", "SB3's SAC, our order (`--order episode`)"], rows)
 
 
+@builder("sb3-late-curve")
+def sb3_late_curve(cells):
+    """The learning curves' evaluation episodes over the last 30k of the 109k env steps: ours one
+    deterministic episode a generation, SB3's one every 1000 steps."""
+    rows = []
+    for task in ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"):
+        for seed in range(5):
+            ours, sb3 = cells.get(f"paper/sac-{task}-s{seed}"), cells.get(f"sb3/{task}-s{seed}")
+            if ours is None or sb3 is None or "curve" not in sb3:
+                continue
+            mine = [r["best_fitness"] for r in ours["rows"] if 79000 <= r["env_steps"] - r.get("eval_steps", 0) <= 109000]
+            theirs = [r["return"] for r in sb3["curve"] if 79000 <= r["env_steps"] <= 109000]
+            gap = statistics.mean(mine) - statistics.mean(theirs)
+            rows.append([task, seed, f"{num(statistics.mean(mine), 0)} ({len(mine)})", f"{num(statistics.mean(theirs), 0)} ({len(theirs)})",
+                         f"{'+' if gap >= 0 else ''}{num(gap, 0)}"])
+    return table(["task", "seed", "our `sac` (episodes)", "SB3's SAC (episodes)", "ours − SB3"], rows)
+
+
 @builder("sb3-signals")
 def sb3_signals(cells):
     rows = []
