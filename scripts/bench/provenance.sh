@@ -11,7 +11,7 @@ provenance() {
         tree=$(dirname "${BASH_SOURCE[0]}")
         code=$(git -C "$tree" rev-parse --short=7 HEAD 2>/dev/null || echo unrecorded)
         # Results the benchmarks write under docs/ do not make the code dirty.
-        git -C "$tree" diff --quiet HEAD -- "$(git -C "$tree" rev-parse --show-toplevel)" ':(exclude)docs' 2>/dev/null || code+=-dirty
+        git -C "$tree" diff --quiet HEAD -- ':(top)' ':(top,exclude)docs' 2>/dev/null || code+=-dirty
     fi
     machine="$(sed -n 's/^model name[[:space:]]*: *//p' /proc/cpuinfo | head -n 1) ($(nproc) cores)"
     printf '{"code": "%s", "machine": "%s"}\n' "$code" "${machine//\"/}" >"$1/provenance.json"
