@@ -433,9 +433,10 @@ def sb3_late_curve(cells):
     rows = []
     for task in ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"):
         for seed in range(5):
-            ours, sb3 = cells.get(f"paper/sac-{task}-s{seed}"), cells.get(f"sb3/{task}-s{seed}")
-            if ours is None or sb3 is None or "curve" not in sb3:
+            sb3 = cells.get(f"sb3/{task}-s{seed}")
+            if sb3 is None or "curve" not in sb3:
                 continue
+            ours = cells.get(f"paper/sac-{task}-s{seed}")
             mine = [r["best_fitness"] for r in ours["rows"] if 79000 <= r["env_steps"] - r.get("eval_steps", 0) <= 109000]
             theirs = [r["return"] for r in sb3["curve"] if 79000 <= r["env_steps"] <= 109000]
             gap = statistics.mean(mine) - statistics.mean(theirs)
