@@ -23,7 +23,6 @@ PAGE      the pages to rebuild (default docs/results.md and docs/notebook.md).
 import argparse
 import csv
 import json
-import math
 import os
 import re
 import shutil
@@ -261,16 +260,18 @@ def table2(cells):
                   "ES mean", "best individual", "paper (mean, 1M steps)"], rows)
 
 
+def top(matrix, i, j):
+    """Whether row i holds the largest value present in column j (one seed) of a table."""
+    column = [row[j] for row in matrix if row[j] is not None]
+    return matrix[i][j] is not None and matrix[i][j] == max(column)
+
+
 def seed_rows(cells, rows_spec, with_what=True):
     """A row per (label, what differs, [seed cells]) of the ablation tables: the actor, its mean,
     the best individual and the ES mean per seed, the env steps; per seed the best actor and
     best individual in bold."""
     actors = [[policy(c, "actor") for c in spec[2]] for spec in rows_spec]
     bests = [[policy(c, "best") for c in spec[2]] for spec in rows_spec]
-
-    def top(matrix, i, j):
-        column = [row[j] for row in matrix if row[j] is not None]
-        return matrix[i][j] is not None and matrix[i][j] == max(column)
 
     means = [statistics.mean([a for a in row if a is not None]) if any(a is not None for a in row) else None for row in actors]
     mean_text = bold_max([num(m) for m in means], means)
@@ -581,15 +582,8 @@ def crossover_partner(cells):
     popmean = [[statistics.mean(r["mean_fitness"] for r in c["rows"][-10:]) for c in runs] for _, runs in groups]
 
     def seedwise(matrix, digits=1):
-        texts = []
-        for i, row in enumerate(matrix):
-            parts = []
-            for j, v in enumerate(row):
-                column = [m[j] for m in matrix if m[j] is not None]
-                t = num(v, digits)
-                parts.append(f"**{t}**" if v is not None and v == max(column) else t)
-            texts.append(" / ".join(parts))
-        return texts
+        return [" / ".join(f"**{num(v, digits)}**" if top(matrix, i, j) else num(v, digits) for j, v in enumerate(row))
+                for i, row in enumerate(matrix)]
 
     a, b, c, p = seedwise(actors), seedwise(bests), seedwise(cx, 0), seedwise(popmean, 0)
     rows = []
