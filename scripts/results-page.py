@@ -89,7 +89,7 @@ class Cells:
         prov = os.path.join(path, "provenance.json")
         if os.path.exists(prov):
             p = json.load(open(prov))
-            cell["provenance"] = (p["code"], p["machine"])
+            cell["provenance"] = (p["code"], short_machine(p["machine"]))
         else:
             cell["provenance"] = self.provenance.get(name, ("unrecorded", "unrecorded"))
         return cell
@@ -630,6 +630,13 @@ def fix_before_after(cells):
     return table(["", "SAC updates", "env steps", "ES mean (10 episodes)", "best individual", "last-gen best", "SAC actor"], rows)
 
 
+def short_machine(model):
+    """A CPU's model name as the stamps write it: "Intel(R) Xeon(R) Processor @ 2.00GHz (2 cores)"
+    is "Intel Xeon (2 cores)", the kind of machine and not its marketing."""
+    model = re.sub(r"\((R|TM)\)|\b(CPU|Processor)\b|@ *[0-9.]+ *GHz", "", model)
+    return re.sub(r"\s+", " ", model).replace("( ", "(").strip()
+
+
 # ---- the figures ----
 
 # (cells, what `aerl plot` draws of them, where each goes under docs/figures)
@@ -648,9 +655,9 @@ def draw_figures(results, figures):
     jobs = list(FIGURES)
     for variant in ("more-data", "perturbed", "cem-rl"):
         folder = os.path.join(results, "beyond-replay", variant)
-        if os.path.isdir(folder):
-            names = sorted(f"beyond-replay/{variant}/{d}" for d in os.listdir(folder) if d.startswith(("aesac-HalfCheetah", "sac-")) and "HalfCheetah" in d)
-            jobs.append((names, [("kinds", f"{variant}-kinds")], "beyond-replay"))
+        for task in ("HalfCheetah-v5", "Walker2d-v5") if os.path.isdir(folder) else ():
+            names = sorted(f"beyond-replay/{variant}/{d}" for d in os.listdir(folder) if f"-{task}-s" in d)
+            jobs.append((names, [("kinds", f"{variant}-{task}-kinds")], "beyond-replay"))
     for names, wanted, dest in jobs:
         runs = [os.path.join(results, n) for n in names if os.path.isdir(os.path.join(results, n))]
         if not runs:
