@@ -71,7 +71,7 @@ fn a_table_is_rebuilt_from_its_cells_and_a_stale_one_is_named() {
     }
     std::fs::write(
         results.join("paper/esac-Hopper-v5-s1/provenance.json"),
-        r#"{"code": "abc1234", "machine": "Test CPU (4 cores)"}"#,
+        r#"{"code": "abc1234", "machine": "Intel(R) Xeon(R) Processor @ 2.00GHz (4 cores)"}"#,
     )
     .unwrap();
     let page = tmp.join("page.md");
@@ -117,8 +117,8 @@ fn a_table_is_rebuilt_from_its_cells_and_a_stale_one_is_named() {
         }
     }
     assert!(
-        written.contains("abc1234 on Test CPU (4 cores): 1"),
-        "the stamp does not name the cell's provenance:\n{written}"
+        written.contains("abc1234 on Intel Xeon (4 cores): 1"),
+        "the stamp does not name the cell's provenance, its CPU by kind:\n{written}"
     );
     assert!(written.contains("provenance unrecorded: 5"), "the other cells' provenance is not unrecorded:\n{written}");
     assert!(!written.contains("HalfCheetah-v5 |"), "a task without cells got rows");
