@@ -655,7 +655,9 @@ def draw_figures(results, figures):
     jobs = list(FIGURES)
     for variant in ("more-data", "perturbed", "cem-rl"):
         folder = os.path.join(results, "beyond-replay", variant)
-        for task in ("HalfCheetah-v5", "Walker2d-v5") if os.path.isdir(folder) else ():
+        if not os.path.isdir(folder):
+            continue
+        for task in ("HalfCheetah-v5", "Walker2d-v5"):
             names = sorted(f"beyond-replay/{variant}/{d}" for d in os.listdir(folder) if f"-{task}-s" in d)
             jobs.append((names, [("kinds", f"{variant}-{task}-kinds")], "beyond-replay"))
     for names, wanted, dest in jobs:

@@ -9,13 +9,14 @@
 //! libtorch's matrix products take a per-CPU path (MKL's AVX2 or AVX-512 kernels), and their
 //! rounding differs from the first update on. So the expected rows are kept per float path, in
 //! `tests/fixtures/repeat/PATH/` (`machine.txt`: the `/proc/cpuinfo` fields a machine must match;
-//! the rows 3039d02 wrote there). On a machine that matches none, the rows made before the first
+//! `CELL/metrics.jsonl`: the rows 3039d02 wrote there). On a machine that matches none, the rows made before the first
 //! SAC update are compared, and the test says so.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use aerl_tests::{algorithm_rows, runs, scratch};
-use serde_json::{Map, Value};
 
 /// The repository's root.
 fn root() -> PathBuf {
@@ -26,21 +27,24 @@ fn root() -> PathBuf {
 const POPULATION_FIELDS: [&str; 7] =
     ["fitness", "kinds", "ranks", "best_fitness", "mean_fitness", "worst_fitness", "generation"];
 
-/// This machine's `/proc/cpuinfo` field `key` (of its first processor); `avx512f` is `yes` or `no`.
-fn cpu(key: &str) -> String {
-    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let first = info.split("\n\n").next().unwrap_or_default();
-    let field = |k: &str| {
-        first.lines().find_map(|l| {
-            let (name, value) = l.split_once(':')?;
-            (name.trim() == k).then(|| value.trim().to_string())
-        })
-    };
-    if key == "avx512f" {
-        let has = field("flags").unwrap_or_default().split_whitespace().any(|f| f == "avx512f");
-        return if has { "yes" } else { "no" }.into();
-    }
-    field(key).unwrap_or_default()
+/// This machine's `/proc/cpuinfo` fields (of its first processor), read once; `avx512f` is
+/// added as `yes` or `no`.
+fn cpu() -> &'static HashMap<String, String> {
+    static CPU: OnceLock<HashMap<String, String>> = OnceLock::new();
+    CPU.get_or_init(|| {
+        let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let mut fields: HashMap<String, String> = info
+            .split("\n\n")
+            .next()
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| l.split_once(':'))
+            .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+            .collect();
+        let has = fields.get("flags").is_some_and(|f| f.split_whitespace().any(|f| f == "avx512f"));
+        fields.insert("avx512f".into(), if has { "yes" } else { "no" }.into());
+        fields
+    })
 }
 
 /// The fixture folder whose `machine.txt` this machine matches (every `key = value` line), if any.
@@ -52,7 +56,7 @@ fn float_path() -> Option<PathBuf> {
         let text = std::fs::read_to_string(p.join("machine.txt")).unwrap();
         text.lines().filter(|l| !l.trim().is_empty() && !l.starts_with('#')).all(|l| {
             let (k, v) = l.split_once('=').unwrap_or_else(|| panic!("{}: bad line {l:?}", p.display()));
-            cpu(k.trim()) == v.trim()
+            cpu().get(k.trim()).map(String::as_str) == Some(v.trim())
         })
     })
 }
@@ -62,18 +66,9 @@ fn float_path() -> Option<PathBuf> {
 /// machine's float path; on an unknown path, those of the rows before the first SAC update.
 fn repeats(name: &str) {
     let path = float_path();
-    let expected_file = match &path {
-        Some(p) => p.join(format!("{name}.metrics.jsonl")),
-        None => root().join("docs/results/current").join(name).join("metrics.jsonl"),
-    };
-    let text = std::fs::read_to_string(&expected_file).unwrap();
-    let mut expected: Vec<Map<String, Value>> =
-        text.lines().map(|l| serde_json::from_str::<Value>(l).unwrap().as_object().unwrap().clone()).collect();
-    for row in &mut expected {
-        for k in aerl_master::outputs::metrics::RUNTIME_FIELDS {
-            row.remove(k);
-        }
-    }
+    let cell = root().join("docs/results/current").join(name);
+    let expected_dir = path.as_ref().map_or_else(|| cell.clone(), |p| p.join(name));
+    let mut expected = algorithm_rows(&expected_dir);
     if path.is_none() {
         // `aesac` updates in its first generation, after its population ran: keep that part.
         let first = expected[0].clone();
@@ -84,18 +79,18 @@ fn repeats(name: &str) {
         eprintln!(
             "{name}: no float path in tests/fixtures/repeat matches this CPU ({} family {} model {}, avx512f {}): \
              comparing only what ran before the first SAC update ({} rows)",
-            cpu("vendor_id"),
-            cpu("cpu family"),
-            cpu("model"),
-            cpu("avx512f"),
+            cpu().get("vendor_id").map_or("?", String::as_str),
+            cpu().get("cpu family").map_or("?", String::as_str),
+            cpu().get("model").map_or("?", String::as_str),
+            cpu().get("avx512f").map_or("?", String::as_str),
             expected.len()
         );
     }
     let generations = expected.len() as u64;
-    assert!(generations > 0, "{}: no rows to compare", expected_file.display());
+    assert!(generations > 0, "{}: no rows to compare", expected_dir.display());
 
     let dir = scratch(&format!("cells-{name}"));
-    let config = std::fs::read_to_string(root().join("docs/results/current").join(name).join("config.toml")).unwrap();
+    let config = std::fs::read_to_string(cell.join("config.toml")).unwrap();
     let mut keys: Vec<String> = config
         .lines()
         .filter(|l| !l.starts_with("generations") && !l.starts_with("device"))
@@ -115,7 +110,7 @@ fn repeats(name: &str) {
                 now.get(k),
                 Some(v),
                 "{name}, generation {g}: field {k} differs from {}",
-                expected_file.display()
+                expected_dir.display()
             );
         }
     }
