@@ -4,10 +4,11 @@
 //!
 //! - `up` with 3 workers trains a short `aesac` to its end, and its `metrics.jsonl` equals the
 //!   same config run in-process, field for field (runtime fields aside);
-//! - a worker container `docker kill`ed mid-generation, a worker cut off the network for longer
-//!   than `task_timeout_s` and reconnected, workers scaled from 1 to 4 mid-run, the learner
-//!   killed with SIGKILL and the run continued with `docker compose run learner resume`: each
-//!   leaves the algorithm's fields bit-identical, and the counters show that it happened;
+//! - a worker container `docker kill`ed mid-generation, a worker cut off the network until the
+//!   learner drops it (past `task_timeout_s` and Zenoh's lease) and reconnected, workers scaled
+//!   from 1 to 4 mid-run, the learner killed with SIGKILL and the run continued with
+//!   `docker compose run learner resume`: each leaves the algorithm's fields bit-identical,
+//!   and the counters show that it happened;
 //! - `docker compose stop` checkpoints (the learner ends its generation even with the workers
 //!   gone) and the run continues;
 //! - the TLS variant trains, and a worker holding a certificate of another CA is refused, which
@@ -293,14 +294,19 @@ fn a_worker_cut_off_longer_than_the_task_timeout_and_reconnected_changes_nothing
     p.wait_rows(2, Duration::from_millis(300));
     let cut = p.containers("worker").pop().unwrap();
     docker(&["network", "disconnect", &p.network(), &cut]);
-    // task_timeout_s is 4: its task goes to the other worker long before it is back.
-    std::thread::sleep(Duration::from_secs(9));
+    // task_timeout_s is 4: its task goes to the other worker long before it is back. It stays
+    // cut until Zenoh's lease (10 s) has ended its session and the learner has dropped it, so
+    // that it comes back as it would after any real outage: a cut that ends just inside the
+    // lease keeps the session, and on a loaded machine the third task in a row times out and
+    // the learner sets the worker aside, as it should a worker that keeps timing out.
+    let left = wait_for(Duration::from_secs(60), || p.logs("learner").contains("worker left"));
+    assert!(left, "the learner never dropped the cut-off worker:\n{}", tail(&p.logs("learner")));
     docker(&["network", "connect", &p.network(), &cut]);
     assert_eq!(p.learner_exit(Duration::from_secs(300)), 0, "{}", tail(&p.logs("learner")));
     p.assert_same_as_reference("a worker cut off and reconnected");
     let (reissued, duplicates) = (last(&p, "reissued"), last(&p, "duplicates"));
     assert!(reissued >= 1, "no task was re-issued while a worker was cut off (duplicates {duplicates})");
-    // Back in service by the end, over its old session or a new one.
+    // Back in service by the end, over a new session.
     let w = workers_per_row(&p);
     assert_eq!(*w.last().unwrap(), 2, "workers per generation: {w:?}\n{}", tail(&container_logs(&cut)));
     eprintln!("partition: reissued {reissued}, duplicates {duplicates}, workers per generation {w:?}");
