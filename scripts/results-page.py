@@ -725,7 +725,11 @@ def main():
         if not args.check and new != text:
             open(page, "w", encoding="utf-8").write(new)
     if args.figures and not args.check:
-        draw_figures(args.results, os.path.join(os.path.dirname(pages[0]), "figures"))
+        try:
+            draw_figures(args.results, os.path.join(os.path.dirname(pages[0]), "figures"))
+        except subprocess.CalledProcessError as e:
+            sys.exit(f"results-page: the tables are rebuilt, but drawing a figure failed ({os.path.basename(e.cmd[1])}, "
+                     f"exit status {e.returncode}; its message is above)")
     if args.check and stale:
         print("results-page: these tables differ from what their cells give (run scripts/results-page.py):", file=sys.stderr)
         for s in stale:

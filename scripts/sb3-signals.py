@@ -12,7 +12,11 @@ import math
 import os
 import sys
 
-from PIL import Image, ImageDraw, ImageFont
+try:
+    from PIL import Image, ImageDraw, ImageFont
+except ModuleNotFoundError:
+    sys.exit(f"sb3-signals: {sys.executable} has no Pillow: run it with the set-up's Python "
+             "(. scripts/setup.sh first, or set AERL_PYTHON=~/.cache/aerl/venv/bin/python)")
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 SIGNALS = [("alpha", "alpha (log scale)", True), ("critic_loss", "critic loss", False), ("actor_loss", "actor loss", False)]
