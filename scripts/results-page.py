@@ -728,7 +728,7 @@ def main():
         try:
             draw_figures(args.results, os.path.join(os.path.dirname(pages[0]), "figures"))
         except subprocess.CalledProcessError as e:
-            sys.exit(f"results-page: the tables are rebuilt, but drawing a figure failed ({os.path.basename(e.cmd[1])}, "
+            sys.exit(f"results-page: the tables are rebuilt, but drawing a figure failed ({' '.join(os.path.basename(str(a)) for a in e.cmd[:2])}, "
                      f"exit status {e.returncode}; its message is above)")
     if args.check and stale:
         print("results-page: these tables differ from what their cells give (run scripts/results-page.py):", file=sys.stderr)
