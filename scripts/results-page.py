@@ -208,7 +208,7 @@ def phase_seconds(cell):
 def per_seed(cells, value, digits=1, bold=None):
     """ "v0 / v1 / v2" of value(cell) over the seeds' cells (· where a cell is not run)."""
     texts = [NOT_RUN if c is None else num(value(c), digits) for c in cells]
-    if all(t == "—" for t in texts):
+    if all(t in ("—", NOT_RUN) for t in texts) and "—" in texts:
         return "—"
     if bold is not None:
         texts = [f"**{t}**" if b else t for t, b in zip(texts, bold)]
@@ -266,10 +266,10 @@ def top(matrix, i, j):
     return matrix[i][j] is not None and matrix[i][j] == max(column)
 
 
-def seed_rows(cells, rows_spec, with_what=True):
+def seed_rows(cells, rows_spec, with_what=True, seeds=SEEDS):
     """A row per (label, what differs, [seed cells]) of the ablation tables: the actor, its mean,
-    the best individual and the ES mean per seed, the env steps; per seed the best actor and
-    best individual in bold."""
+    the best individual and the ES mean per seed (the cells of `seeds`, in order), the env steps;
+    per seed the best actor and best individual in bold."""
     actors = [[policy(c, "actor") for c in spec[2]] for spec in rows_spec]
     bests = [[policy(c, "best") for c in spec[2]] for spec in rows_spec]
 
@@ -286,8 +286,9 @@ def seed_rows(cells, rows_spec, with_what=True):
                 per_seed(runs, lambda c: policy(c, "mean")),
                 steps(statistics.mean(last(c, "env_steps") for c in present)) if present else "—"]
         out.append(row)
+    seed_list = "seed " + " / ".join(map(str, seeds))
     header = ["run"] + (["what differs from `aesac`"] if with_what else []) + [
-        "SAC actor, seed 0 / 1 / 2", "mean (seeds)", "best individual, seed 0 / 1 / 2", "ES mean, seed 0 / 1 / 2",
+        f"SAC actor, {seed_list}", "mean (seeds)", f"best individual, {seed_list}", f"ES mean, {seed_list}",
         "env steps (mean)"]
     return table(header, out)
 
@@ -333,8 +334,17 @@ BEYOND_REPLAY = [
 
 
 def beyond_replay(cells, task):
-    spec = [(label, None, [cells.get(f"{folder}/{preset}-{task}-s{s}") for s in SEEDS]) for label, folder, preset in BEYOND_REPLAY]
-    return seed_rows(cells, spec, with_what=False)
+    """The variants beside aesac, esac and sac on one task, over seeds 0-2 and any further seed
+    that one of the variants has a cell of (seeds 3-4 are run where a difference sits inside the
+    spread)."""
+    def cell(folder, preset, s):
+        return cells.get(f"{folder}/{preset}-{task}-s{s}")
+    variants = [(folder, preset) for _, folder, preset in BEYOND_REPLAY if folder.startswith("beyond-replay/")]
+    seeds = list(SEEDS)
+    while any(cell(folder, preset, seeds[-1] + 1) for folder, preset in variants):
+        seeds.append(seeds[-1] + 1)
+    spec = [(label, None, [cell(folder, preset, s) for s in seeds]) for label, folder, preset in BEYOND_REPLAY]
+    return seed_rows(cells, spec, with_what=False, seeds=seeds)
 
 
 @builder("beyond-replay-halfcheetah")
@@ -345,6 +355,11 @@ def beyond_replay_halfcheetah(cells):
 @builder("beyond-replay-walker2d")
 def beyond_replay_walker2d(cells):
     return beyond_replay(cells, "Walker2d-v5")
+
+
+@builder("beyond-replay-swimmer")
+def beyond_replay_swimmer(cells):
+    return beyond_replay(cells, "Swimmer-v5")
 
 
 def sb3_step_tables(cells, which):
@@ -657,7 +672,7 @@ def draw_figures(results, figures):
         folder = os.path.join(results, "beyond-replay", variant)
         if not os.path.isdir(folder):
             continue
-        for task in ("HalfCheetah-v5", "Walker2d-v5"):
+        for task in TASKS:
             names = sorted(f"beyond-replay/{variant}/{d}" for d in os.listdir(folder) if f"-{task}-s" in d)
             jobs.append((names, [("kinds", f"{variant}-{task}-kinds")], "beyond-replay"))
     for names, wanted, dest in jobs:

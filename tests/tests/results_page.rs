@@ -1,8 +1,9 @@
 //! `scripts/results-page.py`: the results page's tables are what its committed cells say. The
 //! committed page agrees with `docs/results/`; on a few copied cells a table is rebuilt with
 //! the means of their evaluation episodes and the stamp of their provenance, a changed cell
-//! makes `--check` name the stale table, and a page asking for a table no builder makes is
-//! refused by name.
+//! makes `--check` name the stale table, a page asking for a table no builder makes is
+//! refused by name, and a variant's cell past seed 2 widens the "Beyond the replay" table by
+//! that seed.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -27,13 +28,18 @@ fn episodes_mean(eval: &serde_json::Value, policy: &str) -> f64 {
     returns.iter().sum::<f64>() / returns.len() as f64
 }
 
-/// The cells of one table row (`| task | preset | ...`), without Markdown bold.
-fn row(page: &str, task: &str, preset: &str) -> Vec<String> {
+/// The cells of the table row that starts `| first | ...`, without Markdown bold.
+fn row_of(page: &str, first: &str) -> Vec<String> {
     let line = page
         .lines()
-        .find(|l| l.starts_with(&format!("| {task} | {preset} |")))
-        .unwrap_or_else(|| panic!("no row for {task} {preset} in:\n{page}"));
+        .find(|l| l.starts_with(&format!("| {first} |")))
+        .unwrap_or_else(|| panic!("no row for {first} in:\n{page}"));
     line.trim_matches('|').split('|').map(|c| c.trim().replace("**", "")).collect()
+}
+
+/// The cells of one Table 2 row (`| task | preset | ...`).
+fn row(page: &str, task: &str, preset: &str) -> Vec<String> {
+    row_of(page, &format!("{task} | {preset}"))
 }
 
 /// "mean [min, max]" as three numbers (the page writes a true minus sign).
@@ -61,12 +67,8 @@ fn a_table_is_rebuilt_from_its_cells_and_a_stale_one_is_named() {
     // Hopper-v5's cells of the three presets, two seeds each.
     for preset in ["aesac", "esac", "sac"] {
         for seed in [0, 1] {
-            let name = format!("{preset}-Hopper-v5-s{seed}");
-            let (from, to) = (repo().join("docs/results/paper").join(&name), results.join("paper").join(&name));
-            std::fs::create_dir_all(&to).unwrap();
-            for f in ["config.toml", "metrics.jsonl", "eval.json"] {
-                std::fs::copy(from.join(f), to.join(f)).unwrap();
-            }
+            let name = format!("paper/{preset}-Hopper-v5-s{seed}");
+            copy_cell(&name, &results.join(&name));
         }
     }
     std::fs::write(
@@ -146,5 +148,59 @@ fn a_table_is_rebuilt_from_its_cells_and_a_stale_one_is_named() {
     let out = run(false);
     assert!(!out.status.success());
     assert!(text(&out).contains("'no-such-table'") && text(&out).contains("table2"), "{}", text(&out));
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// Copies the small outputs of the committed cell `from` (under docs/results/) to `to`.
+fn copy_cell(from: &str, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for f in ["config.toml", "metrics.jsonl", "eval.json"] {
+        std::fs::copy(repo().join("docs/results").join(from).join(f), to.join(f)).unwrap();
+    }
+}
+
+#[test]
+fn a_variant_cell_past_seed_two_widens_the_beyond_replay_table() {
+    let tmp = std::env::temp_dir().join(format!("aerl-results-page-seeds-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let results = tmp.join("results");
+    let perturbed = "beyond-replay/perturbed/sac-perturbed-Walker2d-v5";
+    copy_cell(&format!("{perturbed}-s0"), &results.join(format!("{perturbed}-s0")));
+    // Seed 1's cell stands in as seed 3, with seed 2 missing between them.
+    copy_cell(&format!("{perturbed}-s1"), &results.join(format!("{perturbed}-s3")));
+    copy_cell("paper/sac-Walker2d-v5-s0", &results.join("paper/sac-Walker2d-v5-s0"));
+    let page = tmp.join("page.md");
+    let rebuild = || {
+        std::fs::write(&page, "<!-- table beyond-replay-walker2d -->\n<!-- /table -->\n").unwrap();
+        let out = page_script(&["--results".as_ref(), results.as_os_str(), page.as_os_str()]);
+        assert!(out.status.success(), "{}", text(&out));
+        std::fs::read_to_string(&page).unwrap()
+    };
+    let row = |page: &str, run: &str| row_of(page, &format!("`{run}`"));
+    let actor_mean = |cell: &str| {
+        let eval = std::fs::read_to_string(repo().join("docs/results").join(cell).join("eval.json")).unwrap();
+        episodes_mean(&serde_json::from_str(&eval).unwrap(), "actor")
+    };
+
+    let written = rebuild();
+    assert!(
+        written.contains("| run | SAC actor, seed 0 / 1 / 2 / 3 | mean (seeds) |"),
+        "the header has no seed 3:\n{written}"
+    );
+    let actors: Vec<String> = row(&written, "sac-perturbed")[1].split(" / ").map(str::to_string).collect();
+    assert_eq!(actors.len(), 4, "{actors:?}");
+    assert_eq!((actors[1].as_str(), actors[2].as_str()), ("·", "·"), "seeds 1 and 2 have no cell: {actors:?}");
+    for (shown_text, cell) in [(&actors[0], format!("{perturbed}-s0")), (&actors[3], format!("{perturbed}-s1"))] {
+        let shown: f64 = shown_text.replace('−', "-").parse().unwrap();
+        assert!((shown - actor_mean(&cell)).abs() <= 0.051, "{shown_text} against {cell}'s episodes");
+    }
+    assert!(row(&written, "sac-perturbed")[2].ends_with(" (2)"), "the mean is not over the two cells");
+    assert!(row(&written, "sac")[1].ends_with(" / · / · / ·"), "sac's row is not widened with the rest");
+
+    // Without a variant's cell past seed 2 the table keeps its three seeds, whatever else has more.
+    std::fs::remove_dir_all(results.join(format!("{perturbed}-s3"))).unwrap();
+    copy_cell("paper/sac-Walker2d-v5-s0", &results.join("paper/sac-Walker2d-v5-s4"));
+    let written = rebuild();
+    assert!(written.contains("| run | SAC actor, seed 0 / 1 / 2 | mean (seeds) |"), "{written}");
     let _ = std::fs::remove_dir_all(&tmp);
 }
