@@ -331,6 +331,8 @@ BEYOND_REPLAY = [
     ("`esac`", "paper", "esac"),
     ("`sac`", "paper", "sac"),
 ]
+# (folder, preset) of the variants themselves, without the peers from the paper grid.
+BEYOND_REPLAY_VARIANTS = [(folder, preset) for _, folder, preset in BEYOND_REPLAY if folder.startswith("beyond-replay/")]
 
 
 def beyond_replay(cells, task):
@@ -339,9 +341,8 @@ def beyond_replay(cells, task):
     spread)."""
     def cell(folder, preset, s):
         return cells.get(f"{folder}/{preset}-{task}-s{s}")
-    variants = [(folder, preset) for _, folder, preset in BEYOND_REPLAY if folder.startswith("beyond-replay/")]
     seeds = list(SEEDS)
-    while any(cell(folder, preset, seeds[-1] + 1) for folder, preset in variants):
+    while any(cell(folder, preset, seeds[-1] + 1) for folder, preset in BEYOND_REPLAY_VARIANTS):
         seeds.append(seeds[-1] + 1)
     spec = [(label, None, [cell(folder, preset, s) for s in seeds]) for label, folder, preset in BEYOND_REPLAY]
     return seed_rows(cells, spec, with_what=False, seeds=seeds)
@@ -668,12 +669,13 @@ def draw_figures(results, figures):
     aerl = os.path.join(ROOT, "scripts", "aerl")
     python = os.environ.get("AERL_PYTHON", sys.executable)
     jobs = list(FIGURES)
-    for variant in ("more-data", "perturbed", "cem-rl"):
-        folder = os.path.join(results, "beyond-replay", variant)
+    for variant_folder, _ in BEYOND_REPLAY_VARIANTS:
+        variant = os.path.basename(variant_folder)
+        folder = os.path.join(results, variant_folder)
         if not os.path.isdir(folder):
             continue
         for task in TASKS:
-            names = sorted(f"beyond-replay/{variant}/{d}" for d in os.listdir(folder) if f"-{task}-s" in d)
+            names = sorted(f"{variant_folder}/{d}" for d in os.listdir(folder) if f"-{task}-s" in d)
             jobs.append((names, [("kinds", f"{variant}-{task}-kinds")], "beyond-replay"))
     for names, wanted, dest in jobs:
         runs = [os.path.join(results, n) for n in names if os.path.isdir(os.path.join(results, n))]
