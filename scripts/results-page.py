@@ -453,13 +453,40 @@ def sb3_late_curve(cells):
             sb3 = cells.get(f"sb3/{task}-s{seed}")
             if sb3 is None or "curve" not in sb3:
                 continue
-            ours = cells.get(f"paper/sac-{task}-s{seed}")
-            mine = [r["best_fitness"] for r in ours["rows"] if 79000 <= r["env_steps"] - r.get("eval_steps", 0) <= 109000]
-            theirs = [r["return"] for r in sb3["curve"] if 79000 <= r["env_steps"] <= 109000]
+            mine, theirs = late_curve(cells.get(f"paper/sac-{task}-s{seed}")), late_curve(sb3)
             gap = statistics.mean(mine) - statistics.mean(theirs)
             rows.append([task, seed, f"{num(statistics.mean(mine), 0)} ({len(mine)})", f"{num(statistics.mean(theirs), 0)} ({len(theirs)})",
                          f"{'+' if gap >= 0 else ''}{num(gap, 0)}"])
     return table(["task", "seed", "our `sac` (episodes)", "SB3's SAC (episodes)", "ours − SB3"], rows)
+
+
+def late_curve(cell):
+    """The actor's evaluation returns over the last 30k of the 109k training env steps."""
+    return [r for s, _, r in actor_curve(cell) if 79000 <= s <= 109000]
+
+
+@builder("ours-in-sb3")
+def ours_in_sb3(cells):
+    """Our update inside SB3's loop (`sb3-cells --learner ours`) beside SB3's own update in the
+    same loop and order and beside our `sac`: final actor, then the late curve's mean."""
+    rows = []
+    for order, suffix in (("SB3's (`step`)", ""), ("ours (`episode`)", "-episode")):
+        folder = os.path.join(cells.results, f"ours-in-sb3{suffix}")
+        for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
+            hybrid = cells.get(f"ours-in-sb3{suffix}/{name}")
+            if hybrid is None or "result" not in hybrid:
+                continue
+            task, seed = hybrid["result"]["task"], hybrid["result"]["seed"]
+            sb3 = cells.get(f"sb3{suffix}/{task}-s{seed}")
+            ours = cells.get(f"paper/sac-{task}-s{seed}")
+            def both(cell, final):
+                if cell is None:
+                    return "not run yet"
+                late = late_curve(cell) if "curve" in cell or "rows" in cell else []
+                return f"{num(final)} / {num(statistics.mean(late), 0) if late else '—'}"
+            rows.append([task, seed, order, both(ours, policy(ours, "actor")),
+                         both(sb3, sb3_return(sb3)), both(hybrid, sb3_return(hybrid))])
+    return table(["task", "seed", "order", "our `sac`", "SB3's update in SB3's loop", "our update in SB3's loop"], rows)
 
 
 @builder("sb3-signals")

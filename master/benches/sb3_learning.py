@@ -1,7 +1,7 @@
 """Peer of the learning benchmark: Stable-Baselines3 SAC (defaults, networks (256, 256)) for
 STEPS environment steps, then the mean deterministic return over 10 episodes.
 
-Usage: sb3_learning.py [--out DIR] TASK STEPS SEED THREADS [ORDER]  -> prints "RETURN SECONDS".
+Usage: sb3_learning.py [--out DIR] [--ours BIN] TASK STEPS SEED THREADS [ORDER]  -> prints "RETURN SECONDS".
 
 ORDER is when SB3 updates: `step` (its default: one update after every environment step) or
 `episode` (after each episode, as many updates as the episode had steps: the order of AERL's
@@ -39,6 +39,12 @@ read, detached, from the log_prob its actor returns with gradients on (the targe
 the next observations runs under no_grad and is skipped). Neither changes what SB3 computes or
 draws: with the curve on, the final return is the same as with it off.
 
+With --ours BIN SB3's train() is replaced by our learner: BIN is the sb3_step example's binary,
+run as `BIN --serve` (master/examples/sb3_step/serve.rs), which holds our SAC (our initial
+networks, our Gaussian draws, our update) and is sent each of SB3's minibatches; after each call
+its actor is copied into SB3's, which collects as before. Everything else is SB3's: the env, the
+sampled actions, the replay and its minibatches, the order. The curve's losses and alpha are
+then ours (means over the call, as SB3 logs them), and mean_log_pi is null.
 With --out DIR it writes DIR/curve.jsonl (unless AERL_SB3_CURVE names another file) and, at the
 end, DIR/result.json: task, steps, seed, threads, order, the sb3, torch, gymnasium and mujoco
 versions, cpu_model (from /proc/cpuinfo), returns (the 10 evaluation returns), return (their
@@ -49,6 +55,7 @@ import json
 import math
 import os
 import platform
+import subprocess
 import sys
 import time
 
@@ -97,6 +104,69 @@ class Signals:
         return row
 
 
+class OurLearner:
+    """Our SAC learner (`BIN --serve`, over a pipe) in place of SB3's SAC.train: each call sends
+    SB3's minibatches, our update runs on them, and our actor is copied into SB3's."""
+
+    def __init__(self, model, binary, seed):
+        self.model = model
+        obs_dim, act_dim = model.observation_space.shape[0], model.action_space.shape[0]
+        command = [binary, "--serve", "--obs", str(obs_dim), "--act", str(act_dim),
+                   "--batch", str(model.batch_size), "--seed", str(seed)]
+        self.proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        header = json.loads(self.proc.stdout.readline() or "null")
+        if not header:
+            sys.exit(f"sb3_learning.py: {binary} --serve wrote no header (exit {self.proc.wait()})")
+        self.places = header["actor"]
+        self.size = max(offset + math.prod(shape) for _, offset, shape in self.places)
+        params = dict(model.actor.named_parameters())
+        missing = {name for name, _, _ in self.places} ^ set(params)
+        if missing:
+            sys.exit(f"sb3_learning.py: our actor and SB3's differ in tensors {sorted(missing)}")
+        self.load_actor()
+
+    def read(self, count, dtype):
+        data = self.proc.stdout.read(count * np.dtype(dtype).itemsize)
+        if len(data) < count * np.dtype(dtype).itemsize:
+            sys.exit(f"sb3_learning.py: our learner ended mid-reply (exit {self.proc.wait()})")
+        return np.frombuffer(data, dtype=dtype)
+
+    def load_actor(self):
+        """Copies our actor blob into SB3's actor, tensor by tensor."""
+        blob = self.read(self.size, "<f4")
+        params = dict(self.model.actor.named_parameters())
+        with torch.no_grad():
+            for name, offset, shape in self.places:
+                chunk = blob[offset : offset + math.prod(shape)].reshape(shape)
+                params[name].copy_(torch.from_numpy(chunk.copy()))
+
+    def train(self, gradient_steps, batch_size=256):
+        """SAC.train's replacement: `gradient_steps` of our updates on SB3's minibatches."""
+        model = self.model
+        out = self.proc.stdin
+        out.write(np.uint32(gradient_steps).astype("<u4").tobytes())
+        for _ in range(gradient_steps):
+            data = model.replay_buffer.sample(batch_size, env=model._vec_normalize_env)
+            parts = (data.observations, data.actions, data.rewards, data.next_observations, data.dones)
+            out.write(b"".join(p.detach().cpu().numpy().astype("<f4").tobytes() for p in parts))
+        out.flush()
+        critic_loss, actor_loss, alpha_loss, alpha_mean, alpha_after = self.read(5, "<f8")
+        self.load_actor()
+        model._n_updates += gradient_steps
+        model.log_ent_coef.data.fill_(math.log(alpha_after))
+        model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")
+        model.logger.record("train/ent_coef", float(alpha_mean))
+        model.logger.record("train/actor_loss", float(actor_loss))
+        model.logger.record("train/critic_loss", float(critic_loss))
+        model.logger.record("train/ent_coef_loss", float(alpha_loss))
+
+    def close(self):
+        self.proc.stdin.write(np.uint32(0).astype("<u4").tobytes())
+        self.proc.stdin.close()
+        if self.proc.wait() != 0:
+            sys.exit(f"sb3_learning.py: our learner exited {self.proc.returncode}")
+
+
 class Curve(BaseCallback):
     """One deterministic evaluation episode every `every` environment steps once learning starts."""
 
@@ -140,16 +210,24 @@ def cpu_model():
     return platform.processor() or None
 
 
+def take_option(args, name, what):
+    """Removes `name VALUE` from args and returns VALUE, or None when name is absent."""
+    if name not in args:
+        return None
+    i = args.index(name)
+    if i + 1 >= len(args):
+        sys.exit(f"sb3_learning.py: {name} needs {what}")
+    value = args[i + 1]
+    del args[i : i + 2]
+    return value
+
+
 def main():
-    args, out = sys.argv[1:], None
-    if "--out" in args:
-        i = args.index("--out")
-        if i + 1 >= len(args):
-            sys.exit("sb3_learning.py: --out needs a directory")
-        out = args[i + 1]
-        del args[i : i + 2]
+    args = sys.argv[1:]
+    out = take_option(args, "--out", "a directory")
+    ours = take_option(args, "--ours", "the sb3_step binary")
     if len(args) not in (4, 5):
-        sys.exit("usage: sb3_learning.py [--out DIR] TASK STEPS SEED THREADS [ORDER]")
+        sys.exit("usage: sb3_learning.py [--out DIR] [--ours BIN] TASK STEPS SEED THREADS [ORDER]")
     task, steps, seed, threads = args[0], int(args[1]), int(args[2]), int(args[3])
     order = args[4] if len(args) > 4 else "step"
     if order not in ("step", "episode"):
@@ -164,7 +242,12 @@ def main():
     t0 = time.time()
     model = SAC("MlpPolicy", gym.make(task), learning_starts=10_000, policy_kwargs=dict(net_arch=[256, 256]),
                 seed=seed, verbose=0, device="cpu", **schedule)
+    learner = OurLearner(model, ours, seed) if ours else None
+    if learner:
+        model.train = learner.train
     model.learn(steps, callback=Curve(task, curve, t0) if curve else None)
+    if learner:
+        learner.close()
     env = gym.make(task)
     returns = []
     for k in range(10):
@@ -179,6 +262,7 @@ def main():
     mean, seconds = float(np.mean(returns)), time.time() - t0
     if out is not None:
         result = {"task": task, "steps": steps, "seed": seed, "threads": threads, "order": order,
+                  "learner": "ours" if ours else "sb3",
                   "sb3_version": stable_baselines3.__version__, "torch_version": torch.__version__,
                   "gymnasium_version": gym.__version__, "mujoco_version": mujoco.__version__,
                   "cpu_model": cpu_model(), "returns": returns, "return": mean,

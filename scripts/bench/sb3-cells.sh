@@ -15,26 +15,43 @@
 # With --order episode SB3 updates as our `sac` does (after each episode, as many updates as it
 # had steps), into docs/results/sb3-episode/TASK-sSEED/: what the order alone changes.
 #
-# Usage: scripts/bench.sh sb3-cells [--order step|episode] [TASK:SEED[,SEED...]]...
+# With --learner ours SB3's train() is our SAC learner (the sb3_step example's --serve, built
+# here): SB3 collects, ours updates, into docs/results/ours-in-sb3[-episode]/TASK-sSEED/. Beside
+# SB3's own cells and our `sac` cells it says whether a gap lies in the update or in the data.
+#
+# Usage: scripts/bench.sh sb3-cells [--order step|episode] [--learner sb3|ours] [TASK:SEED[,SEED...]]...
 #   default: Hopper-v5:0,1,2 Walker2d-v5:0,1,2 HalfCheetah-v5:3,4
 # Env: AERL_PYTHON (default ~/.cache/aerl/venv/bin/python), AERL_SB3_STEPS (default 109000),
-# AERL_SB3_RESULTS (default docs/results/sb3, or sb3-episode), AERL_SB3_TMP (default
-# /tmp/aerl-sb3-cells).
+# AERL_SB3_RESULTS (default docs/results/sb3, sb3-episode, ours-in-sb3 or ours-in-sb3-episode),
+# AERL_SB3_TMP (default /tmp/aerl-sb3-cells).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 python=${AERL_PYTHON:-$HOME/.cache/aerl/venv/bin/python}
 steps=${AERL_SB3_STEPS:-109000}
-order=step
-if [ "${1:-}" = --order ]; then
-    order=${2:-}
-    shift 2 || true
-fi
+order=step learner=sb3
+while [ $# -gt 0 ]; do
+    case $1 in
+        --order) order=${2:-}; shift 2 || shift ;;
+        --learner) learner=${2:-}; shift 2 || shift ;;
+        *) break ;;
+    esac
+done
 case $order in
-    step) results=${AERL_SB3_RESULTS:-$root/docs/results/sb3} ;;
-    episode) results=${AERL_SB3_RESULTS:-$root/docs/results/sb3-episode} ;;
+    step) suffix= ;;
+    episode) suffix=-episode ;;
     *) echo "sb3-cells: --order must be step or episode, got '$order'" >&2; exit 2 ;;
 esac
-tmp_root=${AERL_SB3_TMP:-/tmp/aerl-sb3-cells}/$order
+ours=()
+case $learner in
+    sb3) results=${AERL_SB3_RESULTS:-$root/docs/results/sb3$suffix} ;;
+    ours)
+        results=${AERL_SB3_RESULTS:-$root/docs/results/ours-in-sb3$suffix}
+        (cd "$root" && . scripts/setup.sh >/dev/null && cargo build -q --release --locked -p aerl-master --example sb3_step)
+        ours=(--ours "$(cd "$root" && . scripts/setup.sh >/dev/null && echo "$CARGO_TARGET_DIR")/release/examples/sb3_step")
+        ;;
+    *) echo "sb3-cells: --learner must be sb3 or ours, got '$learner'" >&2; exit 2 ;;
+esac
+tmp_root=${AERL_SB3_TMP:-/tmp/aerl-sb3-cells}/$learner$suffix
 [ -x "$python" ] || { echo "sb3-cells: no Python at $python (run scripts/setup.sh, or set AERL_PYTHON)" >&2; exit 1; }
 "$python" -c 'import stable_baselines3' 2>/dev/null ||
     { echo "sb3-cells: $python has no stable_baselines3: run scripts/setup.sh (scripts/requirements.txt pins it)" >&2; exit 1; }
@@ -62,9 +79,9 @@ for cell in "${cells[@]}"; do
     fi
     [ ! -e "$dest" ] || { echo "sb3-cells: $dest exists without result.json; move it away first" >&2; exit 1; }
     rm -rf "$tmp"
-    echo "sb3-cells: $name: $steps env steps, 1 thread, order $order, into $tmp ($(date -u +%FT%TZ))"
+    echo "sb3-cells: $name: $steps env steps, 1 thread, order $order, learner $learner, into $tmp ($(date -u +%FT%TZ))"
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$python" "$root/master/benches/sb3_learning.py" \
-        --out "$tmp" "$task" "$steps" "$seed" 1 "$order"
+        --out "$tmp" "${ours[@]}" "$task" "$steps" "$seed" 1 "$order"
     [ -f "$tmp/result.json" ] && [ -s "$tmp/curve.jsonl" ] || { echo "sb3-cells: $name left no result" >&2; exit 1; }
     provenance "$tmp"
     # The temporary directory may be on another file system: copy beside dest, then rename.

@@ -94,21 +94,29 @@ enum Vector {
     Target,
 }
 
+/// SB3's names (in its `Actor` module) of the actor's tensors, by [`PolicyLayout::tensors`]' names.
+const SB3_ACTOR: [(&str, &str); 4] =
+    [("fc1", "latent_pi.0"), ("fc2", "latent_pi.2"), ("mean", "mu"), ("log_std", "log_std")];
+
+/// Every tensor of SB3's actor as `(its name in SB3's Actor, offset in our actor blob, shape)`;
+/// both hold weights `[out, in]` row-major.
+pub fn actor_places(layout: &PolicyLayout) -> Vec<(String, usize, Vec<usize>)> {
+    let sb3 = |ours: &str| {
+        let (layer, kind) = ours.split_once('.').expect("layer.kind");
+        let (_, name) = SB3_ACTOR.iter().find(|(l, _)| *l == layer).expect("an actor layer");
+        format!("{name}.{kind}")
+    };
+    layout.tensors(true).into_iter().map(|(name, shape, offset)| (sb3(name), offset, shape)).collect()
+}
+
 /// Every tensor of SB3's policy `state_dict` and where it lives in a [`SacState`].
 fn places(layout: &PolicyLayout) -> Vec<(String, Place)> {
-    let mut out = Vec::new();
-    let actor = [
-        ("latent_pi.0", layout.fc1()),
-        ("latent_pi.2", layout.fc2()),
-        ("mu", layout.mean()),
-        ("log_std", layout.log_std()),
-    ];
-    for (name, l) in actor {
-        let w = Place { vector: Vector::Actor, offset: l.offset, shape: vec![l.outputs, l.inputs], transposed: false };
-        let b = Place { vector: Vector::Actor, offset: l.bias_offset(), shape: vec![l.outputs], transposed: false };
-        out.push((format!("actor.{name}.weight"), w));
-        out.push((format!("actor.{name}.bias"), b));
-    }
+    let mut out: Vec<(String, Place)> = actor_places(layout)
+        .into_iter()
+        .map(|(name, offset, shape)| {
+            (format!("actor.{name}"), Place { vector: Vector::Actor, offset, shape, transposed: false })
+        })
+        .collect();
     for (prefix, vector) in [("critic", Vector::Critic), ("critic_target", Vector::Target)] {
         // The fused order: per layer both critics' weights `[2, in, out]`, then both biases.
         let mut off = 0;

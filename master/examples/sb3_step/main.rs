@@ -7,8 +7,13 @@
 //! [--device cpu|cuda]`. Exit status: 0 within rounding (ours drifts from the float64 run by at
 //! most [`harness::ROUNDING`] times SB3 float32's own drift, or both by less than
 //! [`harness::FLOOR`]), 1 beyond it, 2 bad arguments or SB3 missing.
+//!
+//! `sb3_step --serve --obs O --act A [--batch 256] [--seed S]` is the other use: our learner
+//! answering SB3's `train()` inside SB3's own loop ([`serve`]), started by
+//! `master/benches/sb3_learning.py --ours`.
 
 mod harness;
+mod serve;
 
 use std::process::ExitCode;
 
@@ -16,8 +21,39 @@ fn arg(name: &str) -> Option<String> {
     std::env::args().skip_while(|a| a != name).nth(1)
 }
 
+/// `--serve`: our learner for SB3's loop, at the `sac` preset's SAC (SB3's hyperparameters and
+/// the exact squash correction, `squash_epsilon = 0`).
+fn serve_main() -> ExitCode {
+    let run = || -> anyhow::Result<()> {
+        let size = |name: &str| -> anyhow::Result<usize> {
+            let v = arg(name).ok_or_else(|| anyhow::anyhow!("--serve needs {name} N"))?;
+            let n: usize = v.parse().map_err(|_| anyhow::anyhow!("{name} takes a count, got '{v}'"))?;
+            anyhow::ensure!(n >= 1, "{name} takes a count of at least 1");
+            Ok(n)
+        };
+        let (obs, act) = (size("--obs")?, size("--act")?);
+        let batch = if arg("--batch").is_some() { size("--batch")? } else { 256 };
+        let seed: u64 = arg("--seed").map_or(Ok(0), |v| v.parse())?;
+        let params = aerl_master::algo::sac::SacParams { squash_epsilon: 0.0, ..harness::sb3_params() };
+        let learner = aerl_master::learner::prepare("cpu")?;
+        let layout = aerl_proto::layout::PolicyLayout::paper(obs, act);
+        let output = std::io::BufWriter::new(std::io::stdout().lock());
+        serve::serve(layout, params, learner, seed, batch, std::io::stdin().lock(), output)
+    };
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("sb3_step --serve: {e:#}\nusage: sb3_step --serve --obs O --act A [--batch 256] [--seed S]");
+            ExitCode::from(2)
+        }
+    }
+}
+
 fn main() -> ExitCode {
     aerl_worker::session::init_logs(false);
+    if std::env::args().any(|a| a == "--serve") {
+        return serve_main();
+    }
     let parsed = (|| -> anyhow::Result<_> {
         let updates: usize = arg("--updates").map_or(Ok(2000), |v| v.parse())?;
         anyhow::ensure!(updates >= 1, "--updates takes a count of at least 1");
