@@ -16,7 +16,8 @@
 # had steps), into docs/results/sb3-episode/TASK-sSEED/: what the order alone changes.
 #
 # With --learner ours SB3's train() is our SAC learner (the sb3_step example's --serve, built
-# here): SB3 collects, ours updates, into docs/results/ours-in-sb3[-episode]/TASK-sSEED/. Beside
+# here, or AERL_BIN/sb3_step when AERL_BIN names frozen binaries): SB3 collects, ours updates,
+# into docs/results/ours-in-sb3[-episode]/TASK-sSEED/. Beside
 # SB3's own cells and our `sac` cells it says whether a gap lies in the update or in the data.
 #
 # Usage: scripts/bench.sh sb3-cells [--order step|episode] [--learner sb3|ours] [TASK:SEED[,SEED...]]...
@@ -46,8 +47,13 @@ case $learner in
     sb3) results=${AERL_SB3_RESULTS:-$root/docs/results/sb3$suffix} ;;
     ours)
         results=${AERL_SB3_RESULTS:-$root/docs/results/ours-in-sb3$suffix}
-        (cd "$root" && . scripts/setup.sh >/dev/null && cargo build -q --release --locked -p aerl-master --example sb3_step)
-        ours=(--ours "$(cd "$root" && . scripts/setup.sh >/dev/null && echo "$CARGO_TARGET_DIR")/release/examples/sb3_step")
+        if [ -n "${AERL_BIN:-}" ]; then
+            [ -x "$AERL_BIN/sb3_step" ] || { echo "sb3-cells: AERL_BIN=$AERL_BIN has no sb3_step (copy release/examples/sb3_step there)" >&2; exit 1; }
+            ours=(--ours "$AERL_BIN/sb3_step")
+        else
+            (cd "$root" && . scripts/setup.sh >/dev/null && cargo build -q --release --locked -p aerl-master --example sb3_step)
+            ours=(--ours "$(cd "$root" && . scripts/setup.sh >/dev/null && echo "$CARGO_TARGET_DIR")/release/examples/sb3_step")
+        fi
         ;;
     *) echo "sb3-cells: --learner must be sb3 or ours, got '$learner'" >&2; exit 2 ;;
 esac
