@@ -6,7 +6,7 @@
 # result.json (the 10 evaluation returns, their mean, versions, CPU, wall time) and curve.jsonl
 # (one deterministic episode and SB3's learning signals every 1000 env steps; fields in the
 # script's docstring). Cells run one after another. Each is written in a temporary directory
-# (${AERL_SB3_TMP:-/tmp/aerl-sb3-cells}/TASK-sSEED, its curve flushed row by row, so progress
+# (${AERL_SB3_TMP:-/tmp/aerl-sb3-cells}/LEARNER[-episode]/TASK-sSEED, its curve flushed row by row, so progress
 # shows there) and moved into place only when complete; a cell whose result.json exists is
 # skipped, so running this again resumes (a cell cut off midway starts over).
 # A cell takes roughly 40 minutes to an hour on one free core (about 45 env steps a second, each
