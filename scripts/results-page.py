@@ -465,6 +465,14 @@ def late_curve(cell):
     return [r for s, _, r in actor_curve(cell) if 79000 <= s <= 109000]
 
 
+def final_and_late(cell, final):
+    """`final / late-curve mean` of a cell ("—" for a cell without a curve), or "not run yet"."""
+    if cell is None:
+        return "not run yet"
+    late = late_curve(cell) if "curve" in cell or "rows" in cell else []
+    return f"{num(final)} / {num(statistics.mean(late), 0) if late else '—'}"
+
+
 @builder("ours-in-sb3")
 def ours_in_sb3(cells):
     """Our update inside SB3's loop (`sb3-cells --learner ours`) beside SB3's own update in the
@@ -479,13 +487,8 @@ def ours_in_sb3(cells):
             task, seed = hybrid["result"]["task"], hybrid["result"]["seed"]
             sb3 = cells.get(f"sb3{suffix}/{task}-s{seed}")
             ours = cells.get(f"paper/sac-{task}-s{seed}")
-            def both(cell, final):
-                if cell is None:
-                    return "not run yet"
-                late = late_curve(cell) if "curve" in cell or "rows" in cell else []
-                return f"{num(final)} / {num(statistics.mean(late), 0) if late else '—'}"
-            rows.append([task, seed, order, both(ours, policy(ours, "actor")),
-                         both(sb3, sb3_return(sb3)), both(hybrid, sb3_return(hybrid))])
+            rows.append([task, seed, order, final_and_late(ours, policy(ours, "actor")),
+                         final_and_late(sb3, sb3_return(sb3)), final_and_late(hybrid, sb3_return(hybrid))])
     return table(["task", "seed", "order", "our `sac`", "SB3's update in SB3's loop", "our update in SB3's loop"], rows)
 
 

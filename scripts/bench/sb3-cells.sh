@@ -51,8 +51,11 @@ case $learner in
             [ -x "$AERL_BIN/sb3_step" ] || { echo "sb3-cells: AERL_BIN=$AERL_BIN has no sb3_step (copy release/examples/sb3_step there)" >&2; exit 1; }
             ours=(--ours "$AERL_BIN/sb3_step")
         else
-            (cd "$root" && . scripts/setup.sh >/dev/null && cargo build -q --release --locked -p aerl-master --example sb3_step)
-            ours=(--ours "$(cd "$root" && . scripts/setup.sh >/dev/null && echo "$CARGO_TARGET_DIR")/release/examples/sb3_step")
+            # One set-up: build the example, then name where it went.
+            bin=$(cd "$root" && . scripts/setup.sh >/dev/null &&
+                cargo build -q --release --locked -p aerl-master --example sb3_step >&2 &&
+                echo "$CARGO_TARGET_DIR/release/examples/sb3_step")
+            ours=(--ours "$bin")
         fi
         ;;
     *) echo "sb3-cells: --learner must be sb3 or ours, got '$learner'" >&2; exit 2 ;;
