@@ -27,7 +27,9 @@
 //! Miri runs the slice kernels and the row split (`cargo +nightly miri test -p aerl-master --lib
 //! sac::tests::miri`, through `scripts/miri.sh`), on buffers of its own. It cannot run the
 //! tensor views themselves: their storage is libtorch's, behind a foreign call Miri does not
-//! execute.
+//! execute. Valgrind's memcheck runs them (`scripts/valgrind.sh`: the SAC tests, reads of
+//! memory nothing wrote and accesses outside an allocation). With the zeroing taken out, it
+//! found no value read before a kernel wrote it.
 
 use std::sync::Arc;
 
