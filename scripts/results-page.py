@@ -407,8 +407,8 @@ def sb3_halfcheetah(cells):
         sb3 = sb3_return(cells.get(f"sb3/HalfCheetah-v5-s{seed}"))
         if ours is None and sb3 is None:
             continue
-        rows.append([seed, num(ours) if ours is not None else "not run yet", num(sb3) if sb3 is not None else "not run yet",
-                     num(ours - sb3, 0) if ours is not None and sb3 is not None else ""])
+        gap = "" if ours is None or sb3 is None else f"{'+' if ours >= sb3 else ''}{num(ours - sb3, 0)}"
+        rows.append([seed, num(ours) if ours is not None else "not run yet", num(sb3) if sb3 is not None else "not run yet", gap])
     return table(["seed", "our `sac`", "SB3's SAC", "ours − SB3"], rows)
 
 
@@ -495,7 +495,7 @@ def ours_in_sb3(cells):
 @builder("sb3-signals")
 def sb3_signals(cells):
     rows = []
-    for task in ("Hopper-v5", "Walker2d-v5"):
+    for task in ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"):
         ours, sb3 = cells.get(f"paper/sac-{task}-s0"), cells.get(f"sb3/{task}-s0")
         if ours is None or sb3 is None:
             continue
@@ -721,11 +721,20 @@ def draw_figures(results, figures):
                     target = os.path.join(figures, dest, f"{dst}.{ext}")
                     if os.path.exists(made) and (ext == "png" or os.path.exists(target)):
                         shutil.copyfile(made, target)
-    for task in ("Hopper-v5", "Walker2d-v5"):
-        seeds = [s for s in SEEDS if os.path.isdir(os.path.join(results, f"sb3/{task}-s{s}"))]
+    for task in ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"):
+        seeds = [s for s in range(5) if has_signals(os.path.join(results, f"sb3/{task}-s{s}"))][:3]
         if seeds:
             subprocess.run([python, os.path.join(ROOT, "scripts", "sb3-signals.py"), os.path.join(figures, "sb3", f"{task}.png"),
                             task, *map(str, seeds)], check=True)
+
+
+def has_signals(cell):
+    """Whether an SB3 cell's curve logs its learning signals (the earliest cells kept returns only)."""
+    path = os.path.join(cell, "curve.jsonl")
+    if not os.path.exists(path):
+        return False
+    with open(path) as f:
+        return any("alpha" in json.loads(line) for line in f if line.strip())
 
 
 # ---- the pages ----
