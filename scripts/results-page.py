@@ -119,6 +119,11 @@ def num(x, digits=1):
     return text.replace("-", "−")
 
 
+def signed(x):
+    """A difference to whole units with its sign: +23, −942."""
+    return f"{'+' if x >= 0 else ''}{num(x, 0)}"
+
+
 def sig(x):
     """x in two significant figures of scientific notation (1.2e-3)."""
     mantissa, exp = f"{x:.1e}".split("e")
@@ -407,7 +412,7 @@ def sb3_halfcheetah(cells):
         sb3 = sb3_return(cells.get(f"sb3/HalfCheetah-v5-s{seed}"))
         if ours is None and sb3 is None:
             continue
-        gap = "" if ours is None or sb3 is None else f"{'+' if ours >= sb3 else ''}{num(ours - sb3, 0)}"
+        gap = "" if ours is None or sb3 is None else signed(ours - sb3)
         rows.append([seed, num(ours) if ours is not None else "not run yet", num(sb3) if sb3 is not None else "not run yet", gap])
     return table(["seed", "our `sac`", "SB3's SAC", "ours − SB3"], rows)
 
@@ -423,7 +428,7 @@ def sb3_other_tasks(cells):
             ours = policy(cells.get(f"paper/sac-{task}-s{seed}"), "actor")
             r = sb3["result"]
             rows.append([task, seed, num(ours), f"{num(r['return'])} (sd {num(r['sd'])})",
-                         f"{'+' if ours >= r['return'] else ''}{num(ours - r['return'], 0)}"])
+                         signed(ours - r["return"])])
     return table(["task", "seed", "our `sac`", "SB3's SAC", "ours − SB3"], rows)
 
 
@@ -454,9 +459,8 @@ def sb3_late_curve(cells):
             if sb3 is None or "curve" not in sb3:
                 continue
             mine, theirs = late_curve(cells.get(f"paper/sac-{task}-s{seed}")), late_curve(sb3)
-            gap = statistics.mean(mine) - statistics.mean(theirs)
             rows.append([task, seed, f"{num(statistics.mean(mine), 0)} ({len(mine)})", f"{num(statistics.mean(theirs), 0)} ({len(theirs)})",
-                         f"{'+' if gap >= 0 else ''}{num(gap, 0)}"])
+                         signed(statistics.mean(mine) - statistics.mean(theirs))])
     return table(["task", "seed", "our `sac` (episodes)", "SB3's SAC (episodes)", "ours − SB3"], rows)
 
 
@@ -694,8 +698,9 @@ FIGURES = [
 ] + [([f"population/n_all-{n}/aesac-HalfCheetah-v5-s{s}" for s in SEEDS], ["kinds"], f"population/n_all-{n}") for n in (40, 80)]
 
 
-def draw_figures(results, figures):
+def draw_figures(cells, figures):
     """Redraws the figures from the cells: aerl plot into a scratch folder, the wanted files copied."""
+    results = cells.results
     aerl = os.path.join(ROOT, "scripts", "aerl")
     python = os.environ.get("AERL_PYTHON", sys.executable)
     jobs = list(FIGURES)
@@ -722,19 +727,15 @@ def draw_figures(results, figures):
                     if os.path.exists(made) and (ext == "png" or os.path.exists(target)):
                         shutil.copyfile(made, target)
     for task in ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"):
-        seeds = [s for s in range(5) if has_signals(os.path.join(results, f"sb3/{task}-s{s}"))][:3]
+        seeds = [s for s in range(5) if logs_signals(cells.get(f"sb3/{task}-s{s}"))][:3]
         if seeds:
             subprocess.run([python, os.path.join(ROOT, "scripts", "sb3-signals.py"), os.path.join(figures, "sb3", f"{task}.png"),
                             task, *map(str, seeds)], check=True)
 
 
-def has_signals(cell):
+def logs_signals(cell):
     """Whether an SB3 cell's curve logs its learning signals (the earliest cells kept returns only)."""
-    path = os.path.join(cell, "curve.jsonl")
-    if not os.path.exists(path):
-        return False
-    with open(path) as f:
-        return any("alpha" in json.loads(line) for line in f if line.strip())
+    return cell is not None and any("alpha" in row for row in cell.get("curve", []))
 
 
 # ---- the pages ----
@@ -782,7 +783,7 @@ def main():
             open(page, "w", encoding="utf-8").write(new)
     if args.figures and not args.check:
         try:
-            draw_figures(args.results, os.path.join(os.path.dirname(pages[0]), "figures"))
+            draw_figures(cells, os.path.join(os.path.dirname(pages[0]), "figures"))
         except subprocess.CalledProcessError as e:
             sys.exit(f"results-page: the tables are rebuilt, but drawing a figure failed ({' '.join(os.path.basename(str(a)) for a in e.cmd[:2])}, "
                      f"exit status {e.returncode}; its message is above)")
