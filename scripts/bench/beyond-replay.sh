@@ -17,8 +17,8 @@ Runs, seed by seed, every variant on every task to --updates SAC updates:
   cem-rl     preset aesac with cem_rl_steps = --cem-rl-steps
 Cells go to runs/beyond-replay/VARIANT and their small outputs to
 docs/results/beyond-replay/VARIANT/PRESET-TASK-sN/ (config.toml, metrics.jsonl, eval.json).
-A cell takes about as long as an aesac cell of the paper grid (10-25 minutes on 2 cores for
-HalfCheetah-v5); cem-rl adds its actor steps (actor_steps_s in its metrics).
+Measured on 2 cores, two cells at a time: more-data and perturbed take 18-36 minutes a cell,
+cem-rl about 40-45 (its actor steps are actor_steps_s in its metrics).
 
 AERL_BIN=DIR runs fixed binaries (see scripts/bench.sh paper --help).
 EOF_USAGE
