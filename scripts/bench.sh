@@ -24,7 +24,7 @@ Hours (resumable, their cells committed under docs/results/):
   beyond-replay  the replay-matched controls and CEM-RL's actor steps beside aesac and sac
              [--variants more-data,perturbed,cem-rl] [--envs ...] [--seeds 0,1,2] (--help)
   sb3-cells  SB3 SAC learning cells at 109k env steps beside the sac preset's [--order step|episode]
-             [--learner sb3|ours: ours is our SAC update inside SB3's loop] [TASK:SEED,...]
+             [--learner sb3|ours: ours is our SAC update inside SB3's loop] [TASK:SEED,...] (--help)
   learning   the sac preset against SB3 SAC at equal env steps, one process per side
              [--env E] [--steps N] [--seeds 0,1,2] [--threads T] [--only aerl|sb3]
 EOF

@@ -1,6 +1,6 @@
 //! The shell scripts a user runs parse, and the benchmarks' entry point knows every benchmark:
-//! `bash -n` over every script, `scripts/bench.sh --help` naming each one, an unknown name
-//! refused with exit status 2.
+//! `bash -n` over every script, `scripts/bench.sh --help` naming each one, each scripted
+//! benchmark's own `--help` printing its usage, an unknown name refused with exit status 2.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -31,6 +31,15 @@ fn every_script_parses_and_bench_sh_names_every_benchmark() {
         assert!(
             text.lines().any(|l| l.trim_start().starts_with(&format!("{name} "))),
             "--help does not list {name}:\n{text}"
+        );
+    }
+    for name in ["paper", "beyond-replay", "sb3-cells"] {
+        let out = Command::new("bash").arg(&bench).args([name, "--help"]).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && text.contains(&format!("Usage: scripts/bench.sh {name}")),
+            "bench.sh {name} --help did not print its usage: {text}{}",
+            String::from_utf8_lossy(&out.stderr)
         );
     }
     let unknown = Command::new("bash").arg(&bench).arg("no-such-benchmark").output().unwrap();
