@@ -434,6 +434,8 @@ def sb3_other_tasks(cells):
 
 @builder("sb3-order")
 def sb3_order(cells):
+    """SB3 in our order (`sb3-cells --order episode`) beside SB3 in its own and our `sac`: final
+    actor, then the late curve's mean ("not run yet" where SB3's own order has no cell)."""
     rows = []
     folder = os.path.join(cells.results, "sb3-episode")
     names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
@@ -442,9 +444,10 @@ def sb3_order(cells):
         if episode is None or "result" not in episode:
             continue
         task, seed = episode["result"]["task"], episode["result"]["seed"]
-        ours = policy(cells.get(f"paper/sac-{task}-s{seed}"), "actor")
-        step = sb3_return(cells.get(f"sb3/{task}-s{seed}"))
-        rows.append([task, seed, num(ours), num(step), num(episode["result"]["return"])])
+        ours, step = cells.get(f"paper/sac-{task}-s{seed}"), cells.get(f"sb3/{task}-s{seed}")
+        rows.append([task, seed, final_and_late(ours, policy(ours, "actor")), final_and_late(step, sb3_return(step)),
+                     final_and_late(episode, sb3_return(episode))])
+    rows.sort(key=lambda r: (r[0], r[1]))
     return table(["task", "seed", "our `sac`", "SB3's SAC, its order", "SB3's SAC, our order (`--order episode`)"], rows)
 
 
