@@ -17,8 +17,8 @@ Runs, seed by seed, every variant on every task to --updates SAC updates:
   cem-rl     preset aesac with cem_rl_steps = --cem-rl-steps
 Cells go to runs/beyond-replay/VARIANT and their small outputs to
 docs/results/beyond-replay/VARIANT/PRESET-TASK-sN/ (config.toml, metrics.jsonl, eval.json).
-Measured on 2 cores, two cells at a time: more-data and perturbed take 18-36 minutes a cell,
-cem-rl about 40-45 (its actor steps are actor_steps_s in its metrics).
+Measured on 2 cores, two cells at a time: a more-data or perturbed cell takes 10-36 minutes, a
+cem-rl cell 17-45, by task and machine (its actor steps are actor_steps_s in its metrics).
 
 AERL_BIN=DIR runs fixed binaries (see scripts/bench.sh paper --help).
 EOF_USAGE

@@ -9,8 +9,8 @@
 # (${AERL_SB3_TMP:-/tmp/aerl-sb3-cells}/LEARNER[-episode]/TASK-sSEED, its curve flushed row by row, so progress
 # shows there) and moved into place only when complete; a cell whose result.json exists is
 # skipped, so running this again resumes (a cell cut off midway starts over).
-# A cell takes roughly 40 minutes to an hour on one free core (about 45 env steps a second, each
-# with its update, evaluations included).
+# A cell takes 15 minutes to an hour on one free core, by machine (45-120 env steps a second,
+# each with its update, evaluations included).
 #
 # With --order episode SB3 updates as our `sac` does (after each episode, as many updates as it
 # had steps), into docs/results/sb3-episode/TASK-sSEED/: what the order alone changes.
