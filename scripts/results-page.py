@@ -438,8 +438,7 @@ def sb3_order(cells):
     actor, then the late curve's mean ("not run yet" where SB3's own order has no cell)."""
     rows = []
     folder = os.path.join(cells.results, "sb3-episode")
-    names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
-    for name in names:
+    for name in os.listdir(folder) if os.path.isdir(folder) else []:
         episode = cells.get(f"sb3-episode/{name}")
         if episode is None or "result" not in episode:
             continue

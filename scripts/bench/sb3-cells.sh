@@ -34,8 +34,8 @@ while [ $# -gt 0 ]; do
     case $1 in
         --order) order=${2:-}; shift 2 || shift ;;
         --learner) learner=${2:-}; shift 2 || shift ;;
-        # The header above is the help: every comment line before `set -euo pipefail`.
-        -h|--help) sed -n '2,/^set -euo/{/^#/s/^# \{0,1\}//p}' "$0"; exit 0 ;;
+        # The header above is the help, printed as deploy/build-images.sh prints its own.
+        -h|--help) sed -n '2,/^set -euo/{/^set -euo/d;s/^# \{0,1\}//;p;}' "${BASH_SOURCE[0]}"; exit 0 ;;
         *) break ;;
     esac
 done
