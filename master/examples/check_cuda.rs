@@ -54,7 +54,7 @@ fn relative(a: &[f32], b: &[f32]) -> f64 {
 
 fn main() -> ExitCode {
     let device_name = std::env::args().skip_while(|a| a != "--device").nth(1).unwrap_or_else(|| "cuda".into());
-    aerl_worker::session::init_logs(false);
+    aerl_node::session::init_logs(false);
     let (cpu, other) = match (aerl_master::learner::prepare("cpu"), aerl_master::learner::prepare(&device_name)) {
         (Ok(cpu), Ok(other)) => (cpu, other),
         (Err(e), _) | (_, Err(e)) => {

@@ -1,8 +1,11 @@
 //! The AERL learner: AESAC (paper Algorithm 2), its comparisons, and the `aerl` command.
 //!
 //! - [`config`]: every hyperparameter, the presets, validation;
-//! - [`trainer`]: the generation loop (Algorithm 2), the one place that ties the algorithm to
-//!   the runtime and the outputs;
+//! - [`generation`]: a generation of Algorithm 2, as the components a mode wires together (the
+//!   population, SAC, the phase control, the variants); it submits rollouts to the runtime and
+//!   writes nothing;
+//! - [`trainer`]: runs the generations, the one place that ties the algorithm to the runtime and
+//!   the outputs (rows, snapshots, checkpoints, policies);
 //! - [`algo`]: the algorithm: SAC with the policy direction, ES, the population, the adaptive
 //!   module, the mutation rate (it imports neither the runtime nor the outputs);
 //! - [`runtime`]: where rollouts run: in this process, or on Zenoh workers anywhere;
@@ -15,6 +18,7 @@ pub mod algo;
 pub mod cmd;
 pub mod config;
 pub mod figures;
+pub mod generation;
 pub mod learner;
 pub mod outputs;
 pub mod runtime;

@@ -48,7 +48,7 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    aerl_worker::session::init_logs(cli.log_json);
+    aerl_node::session::init_logs(cli.log_json);
     let result = match cli.command {
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),

@@ -1,6 +1,8 @@
 //! The floor plan holds: the algorithm (`master/src/algo/`) imports neither the runtime, nor the
-//! outputs, nor what stands above them (the generation loop, the commands, the figures); the
-//! generation loop (`master/src/trainer/`) is the one place that ties them together.
+//! outputs, nor what stands above them (the generation, the trainer, the commands, the figures);
+//! the generation (`master/src/generation/`) writes nothing (no outputs) and knows nothing of the
+//! trainer, the commands or the figures; the trainer (`master/src/trainer/`) is the one place
+//! that ties the algorithm to the runtime and the outputs.
 
 use std::path::{Path, PathBuf};
 
@@ -18,20 +20,32 @@ fn sources(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-#[test]
-fn the_algorithm_imports_neither_the_runtime_nor_the_outputs() {
-    let algo = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/algo");
-    let files = sources(&algo);
-    assert!(files.len() >= 10, "found only {} files under {}", files.len(), algo.display());
-    let above = ["runtime", "outputs", "trainer", "cmd", "figures"];
+/// The lines of the files under `master/src/DIR` (at least `min` files) that name `crate::M` for
+/// a module `M` of `above`.
+fn reaches(dir: &str, min: usize, above: &[&str]) -> Vec<String> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src").join(dir);
+    let files = sources(&root);
+    assert!(files.len() >= min, "found only {} files under {}", files.len(), root.display());
     let mut found = Vec::new();
     for f in &files {
         for (n, line) in std::fs::read_to_string(f).unwrap().lines().enumerate() {
-            // Paths that climb out of `algo` by name: `crate::X` (in code or in a doc link).
+            // Paths that climb out of the folder by name: `crate::X` (in code or in a doc link).
             if above.iter().any(|m| line.contains(&format!("crate::{m}"))) {
                 found.push(format!("{}:{}: {}", f.display(), n + 1, line.trim()));
             }
         }
     }
+    found
+}
+
+#[test]
+fn the_algorithm_imports_neither_the_runtime_nor_the_outputs() {
+    let found = reaches("algo", 10, &["runtime", "outputs", "generation", "trainer", "cmd", "figures"]);
     assert!(found.is_empty(), "algo/ reaches above itself:\n{}", found.join("\n"));
+}
+
+#[test]
+fn the_generation_writes_nothing_and_knows_not_who_runs_it() {
+    let found = reaches("generation", 8, &["outputs", "trainer", "cmd", "figures"]);
+    assert!(found.is_empty(), "generation/ reaches the outputs or above itself:\n{}", found.join("\n"));
 }

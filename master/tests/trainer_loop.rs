@@ -180,7 +180,10 @@ fn a_budget_of_updates_ends_the_run_at_the_budget() {
         let ev = InProcess::new(cfg.env_id().unwrap(), cfg.layout().unwrap(), &assets(), 1).unwrap();
         let mut t = Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, None).unwrap();
         let mut rows = Vec::new();
-        assert!(t.run(|r| rows.push(r.clone())).unwrap(), "{preset}: the run ends by its budget");
+        assert!(
+            t.run(&aerl_node::signals::Stop::new(), |r| rows.push(r.clone())).unwrap(),
+            "{preset}: the run ends by its budget"
+        );
         let (last, before) = (&rows[rows.len() - 1], &rows[rows.len() - 2]);
         assert!(before.sac_updates < 295, "{preset}: {} before the last generation", before.sac_updates);
         assert_eq!(last.sac_updates, 295, "{preset}: the last phase stops at the budget");

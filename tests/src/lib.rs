@@ -252,7 +252,7 @@ pub mod runs {
     /// it gives up after `timeout_ms`.
     pub fn client(
         port: u16,
-        credential: Option<&aerl_worker::credentials::Credential>,
+        credential: Option<&aerl_node::credentials::Credential>,
         timeout_ms: u64,
     ) -> zenoh::Result<zenoh::Session> {
         use zenoh::Wait;
@@ -271,7 +271,7 @@ pub mod runs {
     /// opens its router after loading torch, seconds on a loaded machine); the last error.
     pub fn client_within(
         port: u16,
-        credential: Option<&aerl_worker::credentials::Credential>,
+        credential: Option<&aerl_node::credentials::Credential>,
         within: std::time::Duration,
     ) -> zenoh::Result<zenoh::Session> {
         let deadline = std::time::Instant::now() + within;

@@ -87,7 +87,7 @@ fn reference() -> &'static Vec<Map<String, Value>> {
         let mut t =
             aerl_master::trainer::Trainer::new(cfg, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&run))
                 .unwrap();
-        assert!(t.run(|_| {}).unwrap());
+        assert!(t.run(&aerl_node::signals::Stop::new(), |_| {}).unwrap());
         algorithm_rows(&run)
     })
 }
@@ -438,14 +438,14 @@ fn the_published_variant_lets_in_only_workers_with_credentials() {
     p.env.push(("AERL_PUBLISH".into(), format!("127.0.0.1:{port}")));
     p.ok(&["up", "-d", "--scale", "worker=2"]);
     let open = |credential: Option<&Path>| {
-        let c = credential.map(|c| aerl_worker::credentials::Credential::read(c).unwrap());
+        let c = credential.map(|c| aerl_node::credentials::Credential::read(c).unwrap());
         aerl_tests::runs::client(port, c.as_ref(), 5000)
     };
     p.wait_rows(1, Duration::from_millis(300));
     assert!(open(None).is_err(), "a client without a credential got in through the published port");
     let guess = p.dir.join("guess.cred");
-    let made = aerl_worker::credentials::Credential::generate("worker0").unwrap();
-    aerl_worker::credentials::write_private(&guess, &made.line()).unwrap();
+    let made = aerl_node::credentials::Credential::generate("worker0").unwrap();
+    aerl_node::credentials::write_private(&guess, &made.line()).unwrap();
     assert!(open(Some(&guess)).is_err(), "a guessed password got in");
     assert!(open(Some(&creds.join("worker0.cred"))).is_ok(), "the workers' own credential was refused");
     assert_eq!(p.learner_exit(Duration::from_secs(300)), 0, "{}", tail(&p.logs("learner")));

@@ -69,7 +69,7 @@ fn one_and_three_workers_give_the_same_run_as_in_process() {
         let mut t =
             aerl_master::trainer::Trainer::new(c, aerl_master::learner::prepare("cpu").unwrap(), ev, Some(&local))
                 .unwrap();
-        assert!(t.run(|_| {}).unwrap());
+        assert!(t.run(&aerl_node::signals::Stop::new(), |_| {}).unwrap());
         assert_eq!(algorithm_rows(&local), a, "{preset}: Zenoh workers and the in-process evaluator differ");
     }
 }

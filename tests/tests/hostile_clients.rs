@@ -16,12 +16,12 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use aerl_node::credentials::Credential;
 use aerl_proto::PROTOCOL_VERSION;
 use aerl_proto::keys::WorkerAd;
 use aerl_proto::messages::{self, Outcome, TaskResult, TaskSpec, Transitions};
 use aerl_tests::runs::{Remote, client, client_within, config, finish, learner, run_local, trusted};
 use aerl_tests::{algorithm_rows, bin, free_port, metrics, scratch, signal, wait_for};
-use aerl_worker::credentials::Credential;
 use aerl_worker::envs::env_set_id;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
@@ -51,7 +51,7 @@ fn strangers_are_refused_at_the_door_of_the_embedded_default() {
     assert!(client(port, None, 3000).is_err(), "a client without a credential got in");
     let guess = Credential::generate("local0").unwrap();
     let path = dir.join("guess.cred");
-    aerl_worker::credentials::write_private(&path, &guess.line()).unwrap();
+    aerl_node::credentials::write_private(&path, &guess.line()).unwrap();
     assert!(client(port, Some(&Credential::read(&path).unwrap()), 3000).is_err(), "a guessed password got in");
     let other = Remote::new(&dir.join("other-cluster"), 1);
     let foreign = Credential::read(&other.workers[0]).unwrap();

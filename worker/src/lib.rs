@@ -3,16 +3,12 @@
 //!
 //! Nothing here links libtorch: a worker is MuJoCo plus a few matrix-vector products.
 
-pub mod cpus;
-pub mod credentials;
 pub mod env;
 pub mod envs;
 pub mod mujoco_log;
 pub mod policy;
 pub mod rollout;
 pub mod serve;
-pub mod session;
-pub mod signals;
 
 pub use env::{Env, EnvError, StepOutcome};
 pub use envs::{EnvId, RewardTerms};

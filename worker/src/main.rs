@@ -5,9 +5,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use aerl_worker::credentials::Credential;
+use aerl_node::credentials::Credential;
+use aerl_node::session::{Role, config};
+use aerl_node::signals::Stop;
 use aerl_worker::serve::{Options, serve};
-use aerl_worker::session::{Role, config};
 use clap::Parser;
 
 #[derive(Parser)]
@@ -48,7 +49,7 @@ struct Args {
 }
 
 /// The worker's options from its arguments; an error here is a refusal to start (exit status 2).
-fn options(args: Args) -> anyhow::Result<Options> {
+fn options(args: Args, stop: Stop) -> anyhow::Result<Options> {
     anyhow::ensure!(
         !args.connect.is_empty() || args.zenoh_config.is_some(),
         "nowhere to connect: pass --connect tcp/HOST:PORT (the learner's router) or --zenoh-config FILE"
@@ -60,7 +61,7 @@ fn options(args: Args) -> anyhow::Result<Options> {
         })?,
     };
     anyhow::ensure!(assets.is_dir(), "asset directory {} does not exist", assets.display());
-    let slots = args.slots.unwrap_or_else(aerl_worker::cpus::usable);
+    let slots = args.slots.unwrap_or_else(aerl_node::cpus::usable);
     anyhow::ensure!((1..=1024).contains(&slots), "--slots must be in 1..=1024, got {slots}");
     let mut zenoh = config(args.zenoh_config.as_deref(), Role::Client, &args.connect, &[])?;
     let credential = args.credentials.as_deref().map(Credential::read).transpose()?;
@@ -78,16 +79,17 @@ fn options(args: Args) -> anyhow::Result<Options> {
         assets,
         step_sleep: Duration::from_micros(args.step_sleep_us),
         user: credential.map(|c| c.user),
+        stop,
     })
 }
 
 fn main() -> ExitCode {
     // First of all, so that a SIGTERM at any moment after start stops the worker with status 0.
-    let signals = aerl_worker::signals::install();
+    let signals = aerl_node::signals::install();
     let args = Args::parse();
-    aerl_worker::session::init_logs(args.log_json);
+    aerl_node::session::init_logs(args.log_json);
     aerl_worker::mujoco_log::install();
-    let opts = match signals.map_err(anyhow::Error::from).and_then(|()| options(args)) {
+    let opts = match signals.map_err(anyhow::Error::from).and_then(|stop| options(args, stop)) {
         Ok(o) => o,
         Err(e) => {
             tracing::error!("aerl-worker: {e:#}");

@@ -24,9 +24,10 @@ use tracing::{debug, info, warn};
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
+use crate::Env;
 use crate::envs::{EnvId, env_set_id};
 use crate::rollout::{Roller, RolloutRequest};
-use crate::{Env, signals};
+use aerl_node::signals::Stop;
 
 /// How a worker runs.
 pub struct Options {
@@ -42,6 +43,8 @@ pub struct Options {
     pub step_sleep: Duration,
     /// The user of the credential the Zenoh config presents (its ids are made from it), if any.
     pub user: Option<String>,
+    /// When set, the worker withdraws, finishes its running episodes and returns.
+    pub stop: Stop,
 }
 
 /// Blobs and built bases kept per worker: a generation adds its mean, its actor and its
@@ -53,15 +56,15 @@ const FETCH_TIMEOUT: Duration = Duration::from_secs(30);
 /// than its slots, so only a flood fills it (what it drops times out and goes out again).
 const INBOX_PER_SLOT: usize = 16;
 
-/// Runs a worker until SIGINT/SIGTERM.
+/// Runs a worker until its `stop` is asked for.
 pub fn serve(opts: Options) -> anyhow::Result<()> {
     anyhow::ensure!(opts.slots >= 1, "a worker needs at least one slot");
     let id = match &opts.user {
-        Some(user) => crate::credentials::worker_id(user),
-        None => crate::session::fresh_id('w'),
+        Some(user) => aerl_node::credentials::worker_id(user),
+        None => aerl_node::session::fresh_id('w'),
     };
     info!(worker = %id, router = %opts.router, slots = opts.slots, "connecting; waiting until the learner's router answers");
-    let Some(session) = connect(opts.zenoh, &opts.router)? else {
+    let Some(session) = connect(opts.zenoh, &opts.router, &opts.stop)? else {
         info!(worker = %id, "stopped before the router answered");
         return Ok(());
     };
@@ -104,6 +107,7 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
         cache: Mutex::new(Cache::default()),
         assets: opts.assets,
         step_sleep: opts.step_sleep,
+        stop: opts.stop.clone(),
     });
     let threads: Vec<_> = (0..opts.slots)
         .map(|k| {
@@ -114,7 +118,7 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
                 .context("cannot start a slot thread")
         })
         .collect::<anyhow::Result<_>>()?;
-    while !signals::stop_requested() {
+    while !opts.stop.requested() {
         std::thread::sleep(Duration::from_millis(50));
         link.watch(&session, &id, &opts.router);
     }
@@ -132,7 +136,7 @@ pub fn serve(opts: Options) -> anyhow::Result<()> {
 /// Opens the session in a thread of its own, so that the worker still stops on SIGTERM and says
 /// every [`STILL_CONNECTING`] that it is waiting while the router does not answer (Zenoh retries
 /// with the config's periods). `None`: stopped before the router answered.
-fn connect(config: zenoh::Config, router: &str) -> anyhow::Result<Option<Session>> {
+fn connect(config: zenoh::Config, router: &str, stop: &Stop) -> anyhow::Result<Option<Session>> {
     let (tx, rx) = channel();
     std::thread::Builder::new()
         .name("connect".into())
@@ -148,7 +152,7 @@ fn connect(config: zenoh::Config, router: &str) -> anyhow::Result<Option<Session
             Err(RecvTimeoutError::Disconnected) => anyhow::bail!("the connecting thread stopped without a session"),
             Err(RecvTimeoutError::Timeout) => {}
         }
-        if signals::stop_requested() {
+        if stop.requested() {
             return Ok(None);
         }
         if said.elapsed() >= STILL_CONNECTING {
@@ -234,13 +238,14 @@ struct Slots {
     cache: Mutex<Cache>,
     assets: PathBuf,
     step_sleep: Duration,
+    stop: Stop,
 }
 
 impl Slots {
     /// One slot: takes tasks until a stop is asked for; the running episode is finished first.
     fn run_slot(&self) {
         let mut rollers: HashMap<(EnvId, PolicyLayout), Roller> = HashMap::new();
-        while !signals::stop_requested() {
+        while !self.stop.requested() {
             let next = self.inbox.lock().unwrap().recv_timeout(Duration::from_millis(100));
             match next {
                 Ok((key, bytes)) => self.handle(&key, &bytes, &mut rollers),

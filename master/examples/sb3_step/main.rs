@@ -50,7 +50,7 @@ fn serve_main() -> ExitCode {
 }
 
 fn main() -> ExitCode {
-    aerl_worker::session::init_logs(false);
+    aerl_node::session::init_logs(false);
     if std::env::args().any(|a| a == "--serve") {
         return serve_main();
     }

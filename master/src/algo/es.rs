@@ -51,6 +51,11 @@ impl NoiseTable {
         NoiseTable { dim, eps }
     }
 
+    /// The length of each `eps`: the individual's.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
     /// `eps(seed)`; the seed must be one the table was made for.
     pub fn get(&self, seed: u64) -> &[f32] {
         self.eps.get(&seed).unwrap_or_else(|| panic!("noise seed {seed} is not in this generation's table"))

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use aerl_worker::credentials::{Credential, write_private};
+use aerl_node::credentials::{Credential, write_private};
 use anyhow::Context;
 
 #[derive(clap::Args)]

@@ -81,7 +81,7 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
     anyhow::ensure!(!plan.is_empty(), "the grid has no cells: give --presets, --envs and --seeds");
     // Every cell has the same settings but preset, task and seed: one device for all.
     let device = crate::learner::prepare(&plan[0].device)?;
-    aerl_worker::signals::install()?;
+    let stop = aerl_node::signals::install()?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let (session, _workers) = start_session(&args.workers, &assets, &args.out.join("workers"))?;
     let total = plan.len();
@@ -101,7 +101,7 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
             let (on_disk, hash) = crate::outputs::run_config(&dir)?;
             let state = crate::outputs::checkpoint::read(&ckpt, hash)?;
             eprintln!("aerl grid: {label}: resuming from {}", ckpt.display());
-            Trainer::resume(device, evaluator(&session, &on_disk, &assets)?, &dir, state, &ckpt)?
+            Trainer::resume(device, evaluator(&session, &on_disk, &assets, &stop)?, &dir, state, &ckpt)?
         } else {
             anyhow::ensure!(
                 rows == 0,
@@ -109,11 +109,11 @@ pub fn run(args: GridArgs) -> anyhow::Result<()> {
                 dir.display()
             );
             eprintln!("aerl grid: {label} -> {}", dir.display());
-            let ev = evaluator(&session, &cfg, &assets)?;
+            let ev = evaluator(&session, &cfg, &assets, &stop)?;
             Trainer::new(cfg, device, ev, Some(&dir))?
         };
         let from = trainer.generation();
-        if !trainer.run(progress(generations, max_updates, from)).context(Failed)? {
+        if !trainer.run(&stop, progress(generations, max_updates, from)).context(Failed)? {
             eprintln!("aerl grid: stopped by signal after a checkpoint; run the same command again to continue");
             return Ok(());
         }

@@ -11,7 +11,7 @@ pub mod train;
 
 use std::path::PathBuf;
 
-use aerl_worker::session::{self, Role};
+use aerl_node::session::{self, Role};
 use anyhow::Context;
 
 use crate::config::Config;
@@ -286,15 +286,21 @@ pub fn start_session(
     Ok((session, Some(workers)))
 }
 
-/// The Zenoh evaluator of one run of `cfg` on `session`.
-pub fn evaluator(session: &zenoh::Session, cfg: &Config, assets: &std::path::Path) -> anyhow::Result<Cluster> {
+/// The Zenoh evaluator of one run of `cfg` on `session`; when `stop` is asked for with no
+/// worker connected, it finishes the generation in flight here.
+pub fn evaluator(
+    session: &zenoh::Session,
+    cfg: &Config,
+    assets: &std::path::Path,
+    stop: &aerl_node::signals::Stop,
+) -> anyhow::Result<Cluster> {
     Cluster::on_session(
         session,
         cfg.env_id()?,
         cfg.layout()?,
         std::time::Duration::from_secs_f64(cfg.task_timeout_s),
         cfg.verify_fraction,
-        Some(assets.to_path_buf()),
+        Some(crate::runtime::cluster::FinishAlone { assets: assets.to_path_buf(), stop: stop.clone() }),
     )
 }
 

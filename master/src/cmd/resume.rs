@@ -56,9 +56,9 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
     };
     let assets = assets_dir(&args.assets)?;
     let device = crate::learner::prepare(&cfg.device)?;
-    aerl_worker::signals::install()?;
+    let stop = aerl_node::signals::install()?;
     let (session, _workers) = start_session(&args.workers, &assets, &args.run_dir.join("workers"))?;
-    let evaluator = evaluator(&session, &cfg, &assets)?;
+    let evaluator = evaluator(&session, &cfg, &assets, &stop)?;
     let mut trainer = Trainer::resume(device, evaluator, &args.run_dir, state, &chosen)?;
     eprintln!(
         "aerl resume: {} from generation {} -> {}",
@@ -66,7 +66,8 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<()> {
         trainer.generation(),
         cfg.generations
     );
-    let done = trainer.run(progress(cfg.generations, cfg.max_sac_updates, trainer.generation())).context(Failed)?;
+    let done =
+        trainer.run(&stop, progress(cfg.generations, cfg.max_sac_updates, trainer.generation())).context(Failed)?;
     finish(done, &args.run_dir);
     Ok(())
 }

@@ -67,11 +67,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     }
     let device = crate::learner::prepare(&cfg.device)?;
     // From here a SIGTERM stops the run at its next generation's end, after a checkpoint.
-    aerl_worker::signals::install()?;
+    let stop = aerl_node::signals::install()?;
     super::check_door(&args.workers)?;
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
     let (session, _workers) = start_session(&args.workers, &assets, &run_dir.join("workers"))?;
-    let evaluator = evaluator(&session, &cfg, &assets)?;
+    let evaluator = evaluator(&session, &cfg, &assets, &stop)?;
     let (generations, max_updates) = (cfg.generations, cfg.max_sac_updates);
     eprintln!(
         "aerl train: {} on {} (seed {}), {generations} generations -> {}",
@@ -81,7 +81,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         run_dir.display()
     );
     let mut trainer = Trainer::new(cfg, device, evaluator, Some(&run_dir))?;
-    let done = trainer.run(progress(generations, max_updates, 0)).context(Failed)?;
+    let done = trainer.run(&stop, progress(generations, max_updates, 0)).context(Failed)?;
     finish(done, &run_dir);
     Ok(())
 }

@@ -1,12 +1,12 @@
 //! The learner's door: which clients its own router lets in. By default only those presenting
-//! a worker credential ([`aerl_worker::credentials`]): one made per run for each local worker
+//! a worker credential ([`aerl_node::credentials`]): one made per run for each local worker
 //! (handed to it on its standard input, never on disk), and those of `--credentials`, the
 //! dictionary of the remote workers. Zenoh reads the dictionary from a file when the session
 //! opens; it lies in a private directory (0700) that is removed right after.
 
 use std::path::{Path, PathBuf};
 
-use aerl_worker::credentials::{self, Credential};
+use aerl_node::credentials::{self, Credential};
 use anyhow::Context;
 
 /// The credentials a learner's router accepts.
@@ -66,7 +66,7 @@ impl Drop for Door {
 fn private_dir() -> anyhow::Result<PathBuf> {
     use std::os::unix::fs::DirBuilderExt;
     let base = std::env::temp_dir();
-    let dir = base.join(format!("aerl-door-{}", aerl_worker::session::fresh_id('d')));
+    let dir = base.join(format!("aerl-door-{}", aerl_node::session::fresh_id('d')));
     std::fs::DirBuilder::new().mode(0o700).create(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     Ok(dir)
 }

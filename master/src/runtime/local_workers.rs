@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
-use aerl_worker::credentials::Credential;
+use aerl_node::credentials::Credential;
 
 /// The `aerl-worker` binary: `$AERL_WORKER_BIN`, or the one next to this executable.
 pub fn worker_binary() -> anyhow::Result<PathBuf> {

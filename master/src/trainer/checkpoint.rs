@@ -10,7 +10,7 @@ use anyhow::Context;
 use super::Trainer;
 use crate::algo::adam::Adam;
 use crate::algo::replay::Replay;
-use crate::algo::sac::Sac;
+use crate::generation::{Algorithm, StepCounts, stream};
 use crate::learner::LearnerDevice;
 use crate::outputs::metrics::Metrics;
 use crate::runtime::evaluator::{Base, Evaluator};
@@ -77,64 +77,98 @@ impl<E: Evaluator> Trainer<E> {
 
     /// The whole state, as a checkpoint stores it. A next generation composed ahead is not
     /// stored: the random streams are stored as they were before it, so that resuming composes
-    /// it again, the same.
+    /// it again, the same. The fields of a component the mode lacks keep their defaults.
     pub fn state(&self) -> TrainerState {
-        let [noise_rng, env_rng, cx_rng] = match &self.pending {
-            Some(p) => p.streams_before.clone(),
-            None => [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()],
-        };
-        TrainerState {
+        let cfg = &self.cfg;
+        let seeded = |s| NoiseRng::new(aerl_proto::noise::derive_seed(cfg.seed, s));
+        let mut state = TrainerState {
             generation: self.generation,
-            env_steps: self.env_steps,
-            eval_steps: self.eval_steps,
+            env_steps: self.steps.env,
+            eval_steps: self.steps.eval,
             wall_time_s: self.started.elapsed().as_secs_f64(),
-            mean: self.mean.clone(),
-            es_adam: self.es_adam.clone(),
-            elites: self.elites.iter().map(|e| e.values.to_vec()).collect(),
-            n_rl: self.n_rl,
-            rl_flag: self.rl_flag,
-            lambda: self.lambda,
-            noise_rng,
-            env_rng,
-            cx_rng,
-            explore_rng: self.explore_rng.clone(),
+            mean: Vec::new(),
+            es_adam: Adam::new(0, cfg.beta_es),
+            elites: Vec::new(),
+            n_rl: 0,
+            rl_flag: self.algorithm.rl_flag(),
+            lambda: cfg.lambda_start,
+            noise_rng: seeded(stream::NOISE),
+            env_rng: seeded(stream::ENV),
+            cx_rng: seeded(stream::CROSSOVER),
+            explore_rng: seeded(stream::EXPLORE),
             best: self.best.clone(),
             last_best: self.last_best.clone(),
-            sac: self.sac.as_ref().map(Sac::state),
-            replay: self.replay.as_ref().map(Replay::state),
+            sac: self.algorithm.sac().map(|s| s.sac.state()),
+            replay: self.algorithm.sac().map(|s| s.replay.state()),
             metrics_rows: self.metrics.as_ref().map_or_else(Vec::new, |m| m.lines().to_vec()),
+        };
+        if let Some(sac) = self.algorithm.sac() {
+            state.explore_rng = sac.explore_rng.clone();
         }
+        let (population, pending) = match &self.algorithm {
+            Algorithm::PopulationSac(a) => (&a.population, a.pending.as_ref()),
+            Algorithm::Population(a) => (&a.population, a.pending.as_ref()),
+            Algorithm::Sac(a) => {
+                state.env_rng = a.env_rng.clone();
+                return state;
+            }
+        };
+        let p = population;
+        [state.noise_rng, state.env_rng, state.cx_rng] = match pending {
+            Some(composed) => composed.streams_before.clone(),
+            None => [p.noise_rng.clone(), p.env_rng.clone(), p.cx_rng.clone()],
+        };
+        state.mean = p.mean.clone();
+        state.es_adam = p.es_adam.clone();
+        state.elites = p.elites.iter().map(|e| e.values.to_vec()).collect();
+        state.n_rl = p.n_rl;
+        state.lambda = p.lambda;
+        state
     }
 
     fn restore(&mut self, s: TrainerState) -> anyhow::Result<()> {
-        anyhow::ensure!(s.mean.len() == self.layout.individual_len(), "checkpoint's ES mean does not fit this network");
-        anyhow::ensure!(s.sac.is_some() == self.sac.is_some(), "checkpoint and config disagree on whether SAC runs");
-        if let (Some(sac), Some(state)) = (self.sac.as_mut(), s.sac.as_ref()) {
-            sac.restore(state)?;
-        }
-        self.replay = s.replay.map(Replay::from_state).transpose()?;
-        self.generation = s.generation;
-        self.env_steps = s.env_steps;
-        self.eval_steps = s.eval_steps;
-        self.started = Instant::now() - std::time::Duration::from_secs_f64(s.wall_time_s.max(0.0));
-        self.mean = s.mean;
-        self.es_adam = s.es_adam;
-        // Elites resumed go out as blobs of their own (their recipes are not checkpointed).
-        self.elites = s.elites.into_iter().map(Base::from).collect();
+        let n = self.layout.individual_len();
         anyhow::ensure!(
-            self.elites.iter().all(|e| e.len() == self.layout.individual_len()),
-            "checkpoint's elites do not fit this network"
+            s.sac.is_some() == self.algorithm.sac().is_some(),
+            "checkpoint and config disagree on whether SAC runs"
         );
-        self.n_rl = s.n_rl;
-        self.rl_flag = s.rl_flag;
-        self.lambda = s.lambda;
-        self.noise_rng = s.noise_rng;
-        self.env_rng = s.env_rng;
-        self.cx_rng = s.cx_rng;
-        self.explore_rng = s.explore_rng;
-        self.pending = None;
+        if let (Some(learner), Some(sac), Some(replay)) = (self.algorithm.sac_mut(), s.sac.as_ref(), s.replay) {
+            learner.sac.restore(sac)?;
+            learner.replay = Replay::from_state(replay)?;
+            learner.explore_rng = s.explore_rng;
+        }
+        self.generation = s.generation;
+        self.steps = StepCounts { env: s.env_steps, eval: s.eval_steps };
+        self.started = Instant::now() - std::time::Duration::from_secs_f64(s.wall_time_s.max(0.0));
         self.best = s.best;
         self.last_best = s.last_best;
+        let population = match &mut self.algorithm {
+            Algorithm::PopulationSac(a) => {
+                a.control.set_rl_flag(s.rl_flag);
+                a.pending = None;
+                &mut a.population
+            }
+            Algorithm::Population(a) => {
+                a.pending = None;
+                &mut a.population
+            }
+            Algorithm::Sac(a) => {
+                a.env_rng = s.env_rng;
+                return Ok(());
+            }
+        };
+        anyhow::ensure!(s.mean.len() == n, "checkpoint's ES mean does not fit this network");
+        // Elites resumed go out as blobs of their own (their recipes are not checkpointed).
+        let elites: Vec<Base> = s.elites.into_iter().map(Base::from).collect();
+        anyhow::ensure!(elites.iter().all(|e| e.len() == n), "checkpoint's elites do not fit this network");
+        population.mean = s.mean;
+        population.es_adam = s.es_adam;
+        population.elites = elites;
+        population.n_rl = s.n_rl;
+        population.lambda = s.lambda;
+        population.noise_rng = s.noise_rng;
+        population.env_rng = s.env_rng;
+        population.cx_rng = s.cx_rng;
         Ok(())
     }
 
@@ -170,11 +204,11 @@ impl<E: Evaluator> Trainer<E> {
         if let Some((_, best)) = &self.best {
             write("best_policy.safetensors", best)?;
         }
-        if let Some(sac) = &self.sac {
+        if let Some(sac) = self.sac() {
             write("actor_policy.safetensors", &sac.actor_blob()[..self.layout.individual_len()])?;
         }
-        if self.cfg.uses_population() && self.cfg.mode.evolves() {
-            write("mean_policy.safetensors", &self.mean)?;
+        if let Some(mean) = self.algorithm.es_mean() {
+            write("mean_policy.safetensors", mean)?;
         }
         Ok(())
     }

@@ -18,6 +18,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use aerl_node::signals::Stop;
 use aerl_proto::keys;
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::messages::{self, Blob, BlobId, TaskSpec};
@@ -159,8 +160,8 @@ pub struct Cluster {
     shared: Arc<Shared>,
     dispatcher: Option<JoinHandle<()>>,
     _blob_server: zenoh::query::Queryable<()>,
-    /// The MJCF assets, for the episodes the learner runs itself when it stops with no worker.
-    assets: Option<PathBuf>,
+    /// How the learner finishes a generation itself when it stops with no worker.
+    alone: Option<FinishAlone>,
     /// Since when the learner has been told to stop with no worker connected.
     alone_since: Option<Instant>,
     /// Submitted batches: where their results come, and their tasks.
@@ -170,13 +171,21 @@ pub struct Cluster {
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
+/// When the run's `stop` is asked for while no worker is connected, the learner runs the
+/// generation in flight on its own cores, with the MJCF `assets`, so that it can checkpoint.
+#[derive(Clone, Debug)]
+pub struct FinishAlone {
+    pub assets: PathBuf,
+    pub stop: Stop,
+}
+
 /// A submitted batch: where its results come, and its tasks.
 type Waiting = (Receiver<anyhow::Result<Vec<Rollout>>>, Vec<EvalTask>);
 
 impl Cluster {
     /// An evaluator of its own run on an open `session` (several runs may share one session and
-    /// its workers: an experiment grid). With `assets`, a learner told to stop while no worker is
-    /// connected finishes the generation in flight on its own cores (see [`Evaluator::collect`]).
+    /// its workers: an experiment grid). With `alone`, a learner told to stop while no worker is
+    /// connected finishes the generation in flight on its own cores (see [`FinishAlone`]).
     /// Rollouts are of `env` with policies of `layout`; a task unanswered after `task_timeout`
     /// goes to another worker; a share `verify_fraction` of the tasks is verified on a second
     /// worker (see the dispatcher).
@@ -186,10 +195,10 @@ impl Cluster {
         layout: PolicyLayout,
         task_timeout: Duration,
         verify_fraction: f64,
-        assets: Option<PathBuf>,
+        alone: Option<FinishAlone>,
     ) -> anyhow::Result<Self> {
         let session = session.clone();
-        let run = aerl_worker::session::fresh_id('r');
+        let run = aerl_node::session::fresh_id('r');
         let shared = Arc::new(Shared {
             counters: Mutex::default(),
             slots: Mutex::new(0),
@@ -277,7 +286,7 @@ impl Cluster {
             shared,
             dispatcher: Some(dispatcher),
             _blob_server: blob_server,
-            assets,
+            alone,
             alone_since: None,
             waiting: HashMap::new(),
             next_batch: 0,
@@ -404,8 +413,8 @@ impl Cluster {
                 Err(RecvTimeoutError::Disconnected) => anyhow::bail!("the dispatcher thread has stopped"),
                 Err(RecvTimeoutError::Timeout) => {}
             }
-            let alone = aerl_worker::signals::stop_requested() && self.slots() == 0;
-            let Some(assets) = self.assets.clone().filter(|_| alone) else {
+            let stopped_alone = |a: &FinishAlone| a.stop.requested() && self.slots() == 0;
+            let Some(assets) = self.alone.as_ref().filter(|a| stopped_alone(a)).map(|a| a.assets.clone()) else {
                 self.alone_since = None;
                 continue;
             };

@@ -17,14 +17,13 @@
 //! ([`crate::runtime::evaluator::Evaluator::collect_all`]), so none of them is delivered while a
 //! worker could still be caught in another.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet, VecDeque};
+use std::collections::{BTreeSet, HashMap, VecDeque};
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
 use std::time::{Duration, Instant};
 
-use aerl_proto::PROTOCOL_VERSION;
 use aerl_proto::codec::CodecError;
-use aerl_proto::keys::{self, WorkerAd};
+use aerl_proto::keys;
 use aerl_proto::messages::{self, Outcome, TaskResult, TaskSpec, WireError};
 use aerl_worker::{Rollout, envs::env_set_id};
 use tracing::{debug, info, warn};
@@ -34,36 +33,11 @@ use zenoh::{Session, Wait};
 
 use crate::runtime::evaluator::WireCounters;
 
+use self::roster::{Change, Roster};
 use super::verify::{self, VOUCH_AFTER, Verdict};
-use super::{Counter, Event, MAX_STRIKES_IN_ROW, MAX_TIMEOUTS_IN_ROW, MAX_TRIES, Shared};
+use super::{Counter, Event, MAX_TRIES, Shared};
 
-/// A worker the dispatcher may hand tasks to.
-struct Worker {
-    /// Its live liveliness tokens, each with the slots it claims. A worker normally has one; a
-    /// second one (a restart racing its old session, or a client copying the name) adds nothing.
-    tokens: BTreeMap<String, usize>,
-    /// Tasks it runs now, with their deadlines.
-    running: BTreeMap<u64, Instant>,
-    /// Refusals and invalid answers in a row (a result resets it).
-    strikes_in_row: u32,
-    /// Tasks in a row whose deadline passed while it ran them (a result resets it).
-    timeouts_in_row: u32,
-    /// Why it is set aside (kept out of dispatch until it rejoins), if it is.
-    excluded: Option<String>,
-    /// Times its result agreed with another worker's (see [`VOUCH_AFTER`]).
-    agreed: u32,
-}
-
-impl Worker {
-    /// Rollout slots: the fewest any of its tokens claims, so that a copied token never raises them.
-    fn slots(&self) -> usize {
-        self.tokens.values().copied().min().unwrap_or(0)
-    }
-
-    fn free(&self) -> usize {
-        self.slots().saturating_sub(self.running.len())
-    }
-}
+mod roster;
 
 /// A task not yet answered.
 struct Pending {
@@ -96,13 +70,10 @@ pub(super) struct Dispatcher {
     session: Session,
     run: String,
     shared: Arc<Shared>,
-    env_set: u64,
     task_timeout: Duration,
     /// Share of the tasks verified on a second worker (0: none, and no other result either).
     verify_fraction: f64,
-    workers: BTreeMap<String, Worker>,
-    /// Tokens of workers that cannot serve this run (another version or environment set), logged once.
-    ignored: HashSet<String>,
+    roster: Roster,
     tasks: HashMap<u64, Pending>,
     queue: VecDeque<u64>,
     batches: HashMap<u64, BatchState>,
@@ -132,13 +103,11 @@ impl Dispatcher {
         Dispatcher {
             session,
             run,
+            roster: Roster::new(shared.clone(), env_set_id()),
             shared,
-            env_set: env_set_id(),
             task_timeout,
             verify_fraction,
             accepted: HashMap::new(),
-            workers: BTreeMap::new(),
-            ignored: HashSet::new(),
             tasks: HashMap::new(),
             queue: VecDeque::new(),
             batches: HashMap::new(),
@@ -153,7 +122,7 @@ impl Dispatcher {
     pub(super) fn run(mut self, events: Receiver<Event>) {
         loop {
             let now = Instant::now();
-            let next_deadline = self.workers.values().flat_map(|w| w.running.values()).min().copied();
+            let next_deadline = self.roster.next_deadline();
             let wait = next_deadline
                 .map_or(Duration::from_secs(1), |d| d.saturating_duration_since(now))
                 .min(Duration::from_secs(1));
@@ -184,82 +153,22 @@ impl Dispatcher {
         self.shared.reject(counter, 0)
     }
 
-    fn update_slots(&self) {
-        *self.shared.slots.lock().unwrap() =
-            self.workers.values().filter(|w| w.excluded.is_none()).map(Worker::slots).sum();
-    }
-
-    /// Sets `worker` aside for `why` (once), until it rejoins.
-    fn set_aside(&mut self, worker: &str, why: String) {
-        let Some(w) = self.workers.get_mut(worker) else { return };
-        if w.excluded.is_none() {
-            warn!(%worker, "no longer using this worker: {why}; it is used again once it restarts");
-            w.excluded = Some(why);
-            self.update_slots();
-        }
-    }
-
     fn on_liveliness(&mut self, kind: SampleKind, key: &str) {
-        let Some(ad) = WorkerAd::parse(key) else {
-            if self.ignored.insert(key.to_string()) {
-                warn!(key, "ignoring a liveliness token that is not a worker's");
-            }
-            return;
-        };
-        match kind {
-            SampleKind::Put => {
-                if ad.version != PROTOCOL_VERSION || ad.env_set != self.env_set {
-                    if self.ignored.insert(key.to_string()) {
-                        warn!(
-                            worker = %ad.worker,
-                            "ignoring worker: it speaks protocol v{} with environment set {:016x}, this learner v{PROTOCOL_VERSION} with {:016x}; run learner and workers of the same release",
-                            ad.version,
-                            ad.env_set,
-                            self.env_set
-                        );
-                    }
-                    return;
-                }
-                if let Some(w) = self.workers.get_mut(&ad.worker) {
-                    // A second token of a known worker keeps its tasks and never adds slots.
-                    w.tokens.insert(key.to_string(), ad.slots);
-                    debug!(worker = %ad.worker, tokens = w.tokens.len(), "another token of a known worker");
-                    self.update_slots();
-                    return;
-                }
-                let tokens = BTreeMap::from([(key.to_string(), ad.slots)]);
-                let w = Worker {
-                    tokens,
-                    running: BTreeMap::new(),
-                    strikes_in_row: 0,
-                    timeouts_in_row: 0,
-                    excluded: None,
-                    agreed: 0,
-                };
-                self.workers.insert(ad.worker.clone(), w);
-                self.update_slots();
-                info!(worker = %ad.worker, slots = ad.slots, workers = self.workers.len(), "worker joined");
+        match self.roster.on_liveliness(kind, key) {
+            Change::None => {}
+            Change::Joined => {
                 self.said_waiting = false;
                 self.idle_since = None;
             }
-            SampleKind::Delete => {
-                let Some(w) = self.workers.get_mut(&ad.worker) else { return };
-                w.tokens.remove(key);
-                if !w.tokens.is_empty() {
-                    self.update_slots();
-                    return;
-                }
-                let w = self.workers.remove(&ad.worker).expect("looked up above");
-                self.update_slots();
-                let lost: Vec<u64> = w.running.keys().copied().collect();
+            Change::Left { worker, running } => {
                 let mut reissued = 0;
-                for t in lost.iter().rev() {
-                    if self.release(*t, &ad.worker) {
+                for t in running.iter().rev() {
+                    if self.release(*t, &worker) {
                         reissued += 1;
                     }
                 }
                 self.count(|c| c.reissued += reissued);
-                info!(worker = %ad.worker, reissued, workers = self.workers.len(), "worker left");
+                info!(%worker, reissued, workers = self.roster.len(), "worker left");
             }
         }
     }
@@ -267,11 +176,9 @@ impl Dispatcher {
     /// `worker` no longer runs `task`; if nobody else does, the task goes back to the front of
     /// the queue. Returns whether it was re-queued.
     fn release(&mut self, task: u64, worker: &str) -> bool {
-        if let Some(w) = self.workers.get_mut(worker) {
-            w.running.remove(&task);
-        }
+        self.roster.stop_running(worker, task);
         let Some(p) = self.tasks.get_mut(&task) else { return false };
-        let still_running = self.workers.values().any(|w| w.running.contains_key(&task));
+        let still_running = self.roster.runs(task);
         if still_running || p.queued {
             return false;
         }
@@ -336,9 +243,7 @@ impl Dispatcher {
         for id in ids {
             let p = self.tasks.remove(&id).unwrap();
             self.release_blobs(&p.spec);
-            for w in self.workers.values_mut() {
-                w.running.remove(&id);
-            }
+            self.roster.forget_task(id);
         }
         let done: Vec<u64> = self.accepted.iter().filter(|(_, (_, p))| p.batch == batch).map(|(&id, _)| id).collect();
         for id in done {
@@ -368,9 +273,7 @@ impl Dispatcher {
         };
         let id = result.task;
         let Some(p) = self.tasks.get(&id) else {
-            if let Some(w) = self.workers.get_mut(&worker) {
-                w.running.remove(&id);
-            }
+            self.roster.stop_running(&worker, id);
             if id < self.finished_below {
                 self.count(|c| c.duplicates += 1);
                 debug!(task = id, %worker, "ignoring a result for a task already counted");
@@ -387,13 +290,13 @@ impl Dispatcher {
         }
         // A refusal or an invalid answer counts once per dispatch, from the worker running the
         // task; a result counts from any worker it was sent to (a late answer after a time-out).
-        let running_here = self.workers.get(&worker).is_some_and(|w| w.running.contains_key(&id));
+        let running_here = self.roster.get(&worker).is_some_and(|w| w.running.contains_key(&id));
         if let Err(e) = result.outcome.check(&p.spec) {
             if let Some(n) = self.reject(|c| &mut c.rejected_invalid) {
                 warn!(task = id, %worker, of_this_kind = n, "rejected an invalid result: {e}");
             }
             if running_here {
-                self.strike(&worker, format!("invalid result: {e}"));
+                self.roster.strike(&worker, format!("invalid result: {e}"));
                 self.failed(id, &worker, format!("invalid result from worker {worker}: {e}"));
             }
             return;
@@ -407,13 +310,13 @@ impl Dispatcher {
                     return;
                 }
                 warn!(task = id, %worker, "worker refused the task: {reason}");
-                self.strike(&worker, format!("refusal: {reason}"));
+                self.roster.strike(&worker, format!("refusal: {reason}"));
                 self.failed(id, &worker, format!("refused by worker {worker}: {reason}"));
             }
             Outcome::Done { fitness, steps, terminated, transitions, seconds } => {
                 self.count(|c| c.worker_busy_s += seconds as f64);
                 // Another worker may still run a re-issued copy: its slot frees on its answer.
-                if let Some(w) = self.workers.get_mut(&worker) {
+                if let Some(w) = self.roster.get_mut(&worker) {
                     w.strikes_in_row = 0;
                     w.timeouts_in_row = 0;
                     w.running.remove(&id);
@@ -426,7 +329,7 @@ impl Dispatcher {
     /// `worker`'s valid result `r` of task `id`: accepted, or, where it is to be verified, checked
     /// against another worker's.
     fn answer(&mut self, id: u64, worker: String, r: Rollout) {
-        let vouched = self.workers.get(&worker).is_some_and(|w| w.agreed >= VOUCH_AFTER);
+        let vouched = self.roster.get(&worker).is_some_and(|w| w.agreed >= VOUCH_AFTER);
         let p = self.tasks.get_mut(&id).expect("the caller looked it up");
         if self.verify_fraction == 0.0 || (p.answers.is_empty() && vouched && !p.verify) {
             return self.accept(id, worker, r);
@@ -445,7 +348,7 @@ impl Dispatcher {
             2 if verify::same(&p.answers[0].1, &p.answers[1].1) => {
                 let (first, r) = p.answers.swap_remove(0);
                 p.answers.clear();
-                self.agreed(&[&first, &worker]);
+                self.roster.agreed(&[&first, &worker]);
                 return self.accept(id, first, r);
             }
             2 => {
@@ -458,7 +361,7 @@ impl Dispatcher {
                 match verify::decide(&results[0], &results[1], &r3) {
                     Verdict::Wrong(k) => {
                         let (liar, honest) = (&names[k], &names[1 - k]);
-                        self.agreed(&[honest, &third]);
+                        self.roster.agreed(&[honest, &third]);
                         let why = format!("its result of task {id} differs from those of {honest} and {third}");
                         self.catch(liar, why);
                         return self.accept(id, third, r3);
@@ -481,22 +384,13 @@ impl Dispatcher {
         }
     }
 
-    /// Each of `workers` had a result agree with another worker's.
-    fn agreed(&mut self, workers: &[&String]) {
-        for name in workers {
-            if let Some(w) = self.workers.get_mut(*name) {
-                w.agreed += 1;
-            }
-        }
-    }
-
     /// `worker` gave a wrong result: it is set aside and named, and its results in the batches
     /// not yet delivered, and its unchecked answers, are dropped (those tasks go out again).
     fn catch(&mut self, worker: &str, why: String) {
         self.count(|c| c.workers_caught += 1);
         self.shared.caught.lock().unwrap().push(worker.to_string());
         warn!(%worker, "caught a worker giving wrong results ({why}): recomputing its results of the batches in flight");
-        self.set_aside(worker, format!("it gave a wrong result ({why})"));
+        self.roster.set_aside(worker, format!("it gave a wrong result ({why})"));
         let theirs: Vec<u64> = self.accepted.iter().filter(|(_, (w, _))| w == worker).map(|(&id, _)| id).collect();
         for id in theirs {
             let (_, mut p) = self.accepted.remove(&id).unwrap();
@@ -550,17 +444,6 @@ impl Dispatcher {
         }
     }
 
-    /// `worker` refused a task it ran or answered it with an invalid result; after
-    /// [`MAX_STRIKES_IN_ROW`] in a row it is set aside.
-    fn strike(&mut self, worker: &str, what: String) {
-        let Some(w) = self.workers.get_mut(worker) else { return };
-        w.strikes_in_row += 1;
-        if w.strikes_in_row >= MAX_STRIKES_IN_ROW {
-            let why = format!("{MAX_STRIKES_IN_ROW} refusals or invalid results in a row (the last: {what})");
-            self.set_aside(worker, why);
-        }
-    }
-
     /// One try of `task` on `worker` failed: try it again elsewhere, or fail its batch once
     /// [`MAX_TRIES`] distinct workers have failed it.
     fn failed(&mut self, task: u64, worker: &str, why: String) {
@@ -593,12 +476,7 @@ impl Dispatcher {
     /// Tasks past their deadline go to another worker (the late answer, if any, still counts
     /// once); a worker whose tasks keep timing out is set aside.
     fn expire(&mut self, now: Instant) {
-        let late: Vec<(String, u64)> = self
-            .workers
-            .iter()
-            .flat_map(|(w, s)| s.running.iter().filter(|(_, d)| **d <= now).map(move |(t, _)| (w.clone(), *t)))
-            .collect();
-        for (w, t) in late {
+        for (w, t) in self.roster.late(now) {
             if let Some(p) = self.tasks.get_mut(&t) {
                 p.timed_out_on.insert(w.clone());
             }
@@ -606,32 +484,15 @@ impl Dispatcher {
                 self.count(|c| c.reissued += 1);
                 warn!(task = t, worker = %w, "task timed out after {:?}; re-issuing it", self.task_timeout);
             }
-            let Some(worker) = self.workers.get_mut(&w) else { continue };
-            worker.timeouts_in_row += 1;
-            if worker.timeouts_in_row >= MAX_TIMEOUTS_IN_ROW {
-                self.set_aside(&w, format!("{MAX_TIMEOUTS_IN_ROW} of its tasks in a row timed out"));
-            }
+            self.roster.timed_out(&w);
         }
     }
 
-    /// The worker with the most free slots that may run `p` now: one it has not timed out or
-    /// failed on, or, when no such worker is usable at all, any with a free slot. `None`: wait.
+    /// The worker that may run `p` now ([`Roster::choose`]); a worker whose answer awaits
+    /// another's never gets the task again.
     fn choose(&self, p: &Pending) -> Option<String> {
-        // A worker whose answer awaits another's never gets the task again.
-        let answered = |name: &String| p.answers.iter().any(|(w, _)| w == name);
-        let usable = |(name, w): (&String, &Worker)| {
-            w.excluded.is_none() && !w.running.contains_key(&p.spec.id) && !answered(name)
-        };
-        let tried = |name: &String| p.timed_out_on.contains(name) || p.refused_by.contains(name);
-        let best = |fresh: bool| {
-            self.workers
-                .iter()
-                .filter(|&(name, w)| usable((name, w)) && w.free() > 0 && (!fresh || !tried(name)))
-                .max_by_key(|(name, w)| (w.free(), std::cmp::Reverse((*name).clone())))
-                .map(|(name, _)| name.clone())
-        };
-        let others_usable = self.workers.iter().any(|(name, w)| usable((name, w)) && !tried(name));
-        best(true).or_else(|| if others_usable { None } else { best(false) })
+        let answered: Vec<&str> = p.answers.iter().map(|(w, _)| w.as_str()).collect();
+        self.roster.choose(p.spec.id, &answered, &[&p.timed_out_on, &p.refused_by])
     }
 
     /// Hands queued tasks, in order, to the workers with the most free slots (a task waiting
@@ -639,14 +500,14 @@ impl Dispatcher {
     fn dispatch(&mut self) {
         let mut waiting = VecDeque::new();
         while let Some(id) = self.queue.pop_front() {
-            if !self.workers.values().any(|w| w.excluded.is_none() && w.free() > 0) {
+            if !self.roster.any_free() {
                 self.queue.push_front(id);
                 break;
             }
             let Some(p) = self.tasks.get(&id) else { continue };
             let Some(worker) = self.choose(p) else {
                 let answered: Vec<&str> = p.answers.iter().map(|(w, _)| w.as_str()).collect();
-                let other = self.workers.iter().any(|(n, w)| w.excluded.is_none() && !answered.contains(&n.as_str()));
+                let other = self.roster.iter().any(|(n, w)| w.excluded.is_none() && !answered.contains(&n.as_str()));
                 if !answered.is_empty() && !other && !self.said_verify_waiting {
                     warn!(
                         task = id,
@@ -676,12 +537,12 @@ impl Dispatcher {
             let p = self.tasks.get_mut(&id).unwrap();
             p.queued = false;
             p.sent_to.insert(worker.clone());
-            self.workers.get_mut(&worker).unwrap().running.insert(id, Instant::now() + self.task_timeout);
+            self.roster.get_mut(&worker).unwrap().running.insert(id, Instant::now() + self.task_timeout);
         }
         while let Some(id) = waiting.pop_back() {
             self.queue.push_front(id);
         }
-        if self.queue.is_empty() || self.workers.values().any(|w| w.excluded.is_none()) {
+        if self.queue.is_empty() || self.roster.any_usable() {
             self.idle_since = None;
             return;
         }
@@ -689,7 +550,7 @@ impl Dispatcher {
         let since = *self.idle_since.get_or_insert_with(Instant::now);
         if !self.said_waiting && since.elapsed() > Duration::from_secs(3) {
             let aside: Vec<String> = self
-                .workers
+                .roster
                 .iter()
                 .filter_map(|(name, w)| w.excluded.as_ref().map(|why| format!("{name} ({why})")))
                 .collect();
@@ -707,5 +568,4 @@ impl Dispatcher {
 }
 
 #[cfg(test)]
-#[path = "delivery_tests.rs"]
 mod delivery_tests;

@@ -6,6 +6,8 @@
 use std::sync::Mutex;
 use std::sync::mpsc::{Receiver, channel};
 
+use aerl_proto::PROTOCOL_VERSION;
+use aerl_proto::keys::WorkerAd;
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::messages::{BlobId, Episode, Mode};
 use aerl_proto::recipe::Recipe;
@@ -68,7 +70,7 @@ fn honest(id: u64) -> f64 {
 
 /// `worker` answers task `id` with return `fitness`.
 fn answer(d: &mut Dispatcher, worker: &str, id: u64, fitness: f64) {
-    assert!(d.workers[worker].running.contains_key(&id), "{worker} does not run task {id}");
+    assert!(d.roster[worker].running.contains_key(&id), "{worker} does not run task {id}");
     let outcome = Outcome::Done { fitness, steps: 5, terminated: false, transitions: None, seconds: 0.0 };
     let bytes = messages::encode(RUN, &TaskResult { task: id, worker: worker.into(), outcome }).unwrap();
     d.on_result(&keys::result(RUN, worker), &bytes);
@@ -77,7 +79,7 @@ fn answer(d: &mut Dispatcher, worker: &str, id: u64, fitness: f64) {
 
 /// Every task `worker` runs, answered truly, until it runs none.
 fn answer_all(d: &mut Dispatcher, worker: &str) {
-    while let Some(&id) = d.workers[worker].running.keys().next() {
+    while let Some(&id) = d.roster[worker].running.keys().next() {
         answer(d, worker, id, honest(id));
     }
 }
@@ -85,7 +87,7 @@ fn answer_all(d: &mut Dispatcher, worker: &str) {
 /// The tasks `workers` run, answered truly, until none runs any (a worker not yet vouched for
 /// has each of its results verified by another).
 fn settle(d: &mut Dispatcher, workers: &[&str]) {
-    while workers.iter().any(|w| !d.workers[*w].running.is_empty()) {
+    while workers.iter().any(|w| !d.roster[*w].running.is_empty()) {
         workers.iter().for_each(|w| answer_all(d, w));
     }
 }
@@ -112,7 +114,7 @@ fn lying_generation(together: bool) -> Vec<f64> {
     settle(&mut d, &[a, b]);
     d.on_deliver(vec![1]);
     assert_eq!(returns(&warm), [honest(1), honest(2)]);
-    assert!(d.workers[a].agreed >= VOUCH_AFTER, "a is vouched for");
+    assert!(d.roster[a].agreed >= VOUCH_AFTER, "a is vouched for");
     // b goes; a runs a generation alone: task r outside the verified share, task q inside it.
     d.on_liveliness(SampleKind::Delete, &token(b));
     let (r, q) = (task_id(100, false), task_id(100, true));
@@ -130,7 +132,7 @@ fn lying_generation(together: bool) -> Vec<f64> {
     join(&mut d, b);
     join(&mut d, c);
     settle(&mut d, &[b, c]);
-    assert!(d.workers[a].excluded.is_some(), "the liar was not set aside");
+    assert!(d.roster[a].excluded.is_some(), "the liar was not set aside");
     assert_eq!(*d.shared.caught.lock().unwrap(), [a.to_string()]);
     assert_eq!(returns(&second), [honest(q)]);
     returns(&first)
