@@ -39,7 +39,7 @@ _aerl_setup() {
     # Check what we got and find the pieces cargo and the binaries need.
     local facts
     facts="$("$venv/bin/python" - "$req" <<'PY'
-import importlib, os, sys
+import importlib, importlib.metadata, os, sys
 want = {}
 for line in open(sys.argv[1]):
     line = line.split("#")[0].strip()
@@ -48,10 +48,11 @@ for line in open(sys.argv[1]):
         want[name] = version
 bad = []
 # The few whose import name is not their package's.
-import_names = {"PyOpenGL": "OpenGL"}
+import_names = {"PyOpenGL": "OpenGL", "absl-py": "absl"}
 for name, version in want.items():
     try:
-        got = importlib.import_module(import_names.get(name, name)).__version__
+        importlib.import_module(import_names.get(name, name))
+        got = importlib.metadata.version(name)
     except Exception as e:
         bad.append(f"{name}: cannot import ({e})")
         continue
