@@ -2,7 +2,8 @@
 //! outputs, nor what stands above them (the generation, the trainer, the commands, the figures);
 //! the generation (`master/src/generation/`) writes nothing (no outputs) and knows nothing of the
 //! trainer, the commands or the figures; the trainer (`master/src/trainer/`) is the one place
-//! that ties the algorithm to the runtime and the outputs.
+//! that ties the algorithm to the runtime and the outputs; and the learner uses the worker crate
+//! only to name tasks and, where it runs episodes itself, for the environments.
 
 use std::path::{Path, PathBuf};
 
@@ -48,4 +49,29 @@ fn the_algorithm_imports_neither_the_runtime_nor_the_outputs() {
 fn the_generation_writes_nothing_and_knows_not_who_runs_it() {
     let found = reaches("generation", 8, &["outputs", "trainer", "cmd", "figures"]);
     assert!(found.is_empty(), "generation/ reaches the outputs or above itself:\n{}", found.join("\n"));
+}
+
+/// The learner uses the worker crate for the task's id (`EnvId`, `env_set_id`: which tasks,
+/// their dimensions) and, where it runs episodes itself, for the environments and rollers: the
+/// in-process evaluator and the videos. Sessions, credentials and stopping come from the node
+/// crate, rollouts' requests and results from proto.
+#[test]
+fn the_learner_uses_the_worker_crate_only_to_name_tasks_and_run_episodes() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let runs_episodes = ["runtime/evaluator.rs", "outputs/video.rs"];
+    let mut found = Vec::new();
+    for f in sources(&root) {
+        let rel = f.strip_prefix(&root).unwrap().to_string_lossy().into_owned();
+        if runs_episodes.contains(&rel.as_str()) {
+            continue;
+        }
+        for (n, line) in std::fs::read_to_string(&f).unwrap().lines().enumerate() {
+            let Some(at) = line.find("aerl_worker::") else { continue };
+            let rest = line[at + "aerl_worker::".len()..].replace("envs::env_set_id", "").replace("EnvId", "");
+            if rest.trim_start_matches(['{', '}', ',', ' ']).chars().next().is_some_and(|c| c.is_alphabetic()) {
+                found.push(format!("{rel}:{}: {}", n + 1, line.trim()));
+            }
+        }
+    }
+    assert!(found.is_empty(), "the learner reaches into the worker crate:\n{}", found.join("\n"));
 }

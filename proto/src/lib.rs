@@ -10,6 +10,7 @@
 //!   workers build the same individual from a few seeds.
 //! - [`messages`]: blobs, tasks and results, versioned, size-limited and checked on receipt.
 //! - [`keys`]: the Zenoh key expressions, namespaced by run and worker.
+//! - [`rollout`]: a rollout's request and its result, as learner and workers speak of them.
 
 pub mod codec;
 pub mod detmath;
@@ -18,6 +19,7 @@ pub mod layout;
 pub mod messages;
 pub mod noise;
 pub mod recipe;
+pub mod rollout;
 
 /// Version of the learner-worker protocol; every message carries it.
 pub const PROTOCOL_VERSION: u32 = 3;

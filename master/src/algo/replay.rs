@@ -2,8 +2,8 @@
 //! uniformly with its own seeded stream so that runs repeat, and the source of every
 //! transition it holds (for the metrics' replay shares).
 
+use aerl_proto::messages::Transitions;
 use aerl_proto::noise::NoiseRng;
-use aerl_worker::Transitions;
 use tch::{Device, Tensor};
 
 use crate::algo::sac::Minibatch;

@@ -117,11 +117,11 @@ pub fn returns(
     episodes: u64,
     seed: u64,
     assets: &Path,
-) -> anyhow::Result<(Returns, Vec<aerl_worker::Rollout>)> {
+) -> anyhow::Result<(Returns, Vec<aerl_proto::rollout::Rollout>)> {
     let mut ev = InProcess::new(policy.env, policy.layout, assets, 0)?;
     let blob: Arc<[f32]> = policy.individual.clone().into();
     let tasks: Vec<EvalTask> = (0..episodes)
-        .map(|k| EvalTask::unmutated(blob.clone().into(), aerl_worker::Mode::Deterministic, seed + k, false))
+        .map(|k| EvalTask::unmutated(blob.clone().into(), aerl_proto::messages::Mode::Deterministic, seed + k, false))
         .collect();
     let out = ev.evaluate(tasks)?;
     let r = Returns::new(out.iter().map(|o| o.fitness).collect(), out.iter().map(|o| o.steps as u64).sum());

@@ -3,8 +3,9 @@
 //! an episode seed of its own stream for that generation, so that running them or not draws
 //! nothing from any other stream. Nothing they return reaches the replay or the ranking.
 
+use aerl_proto::messages::Mode;
 use aerl_proto::noise::derive_seed;
-use aerl_worker::{Mode, Rollout};
+use aerl_proto::rollout::Rollout;
 
 use super::{StepCounts, stream};
 use crate::config::Config;

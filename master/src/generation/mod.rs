@@ -16,7 +16,7 @@
 
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::{NoiseRng, derive_seed};
-use aerl_worker::Rollout;
+use aerl_proto::rollout::Rollout;
 
 use crate::algo::replay::Replay;
 use crate::algo::sac::networks::uniform_init;

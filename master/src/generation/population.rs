@@ -4,9 +4,11 @@
 //! came back ([`Evaluated`]) and updates itself from the ranking.
 
 use aerl_proto::layout::PolicyLayout;
+use aerl_proto::messages::Episode;
+use aerl_proto::messages::Mode;
 use aerl_proto::noise::NoiseRng;
 use aerl_proto::recipe::MAX_RECIPE_STEPS;
-use aerl_worker::{Episode, Mode, Rollout};
+use aerl_proto::rollout::Rollout;
 
 use super::variants::Variant;
 use crate::algo::adam::Adam;

@@ -2,8 +2,8 @@
 //! exploration step after the random start steps), then `eval_episodes` deterministic episodes
 //! of the actor.
 
+use aerl_proto::messages::Mode;
 use aerl_proto::noise::NoiseRng;
-use aerl_worker::Mode;
 
 use super::sac_learner::SacLearner;
 use super::{Outcome, StepCounts};

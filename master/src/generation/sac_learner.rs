@@ -5,8 +5,9 @@
 
 use std::time::Instant;
 
+use aerl_proto::messages::Mode;
 use aerl_proto::noise::NoiseRng;
-use aerl_worker::{Mode, Rollout};
+use aerl_proto::rollout::Rollout;
 
 use super::StepCounts;
 use crate::algo::replay::{Replay, Source};

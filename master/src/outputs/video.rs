@@ -5,7 +5,9 @@
 use std::path::Path;
 use std::process::Command;
 
-use aerl_worker::{Env, EnvId, Mode, Roller, RolloutRequest};
+use aerl_proto::messages::Mode;
+use aerl_proto::rollout::RolloutRequest;
+use aerl_worker::{Env, EnvId, Roller};
 use anyhow::Context;
 
 use crate::outputs::policy_file::PolicyFile;

@@ -11,7 +11,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use aerl_proto::layout::PolicyLayout;
 use aerl_proto::noise::NoiseRng;
 use aerl_proto::recipe::Recipe;
-use aerl_worker::{Env, EnvId, Roller, Rollout, RolloutRequest};
+use aerl_proto::rollout::Rollout;
+use aerl_proto::rollout::RolloutRequest;
+use aerl_worker::{Env, EnvId, Roller};
 use serde::Serialize;
 
 /// One rollout to run: the base (shared between the tasks that use it), the mutation

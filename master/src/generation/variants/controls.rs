@@ -2,7 +2,8 @@
 //! population that does not evolve (no ES mean update, no elites bred, no crossover), so that
 //! what the population adds beyond more replay data can be measured.
 
-use aerl_worker::{Episode, Mode};
+use aerl_proto::messages::Episode;
+use aerl_proto::messages::Mode;
 
 use super::Variant;
 

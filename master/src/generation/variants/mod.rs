@@ -14,7 +14,7 @@ mod controls;
 pub use self::cem_rl_steps::CemRlSteps;
 pub use self::controls::{MoreData, Perturbed};
 
-use aerl_worker::Episode;
+use aerl_proto::messages::Episode;
 
 use super::sac_learner::SacLearner;
 use crate::algo::population::Slot;

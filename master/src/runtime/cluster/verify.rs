@@ -9,7 +9,7 @@
 //! for each forged result, with probability `verify_fraction` (it gets on average
 //! `(1 - f) / f` forged results accepted before it is caught).
 
-use aerl_worker::Rollout;
+use aerl_proto::rollout::Rollout;
 
 /// Agreements with other workers after which a worker's results are verified only by share.
 pub(super) const VOUCH_AFTER: u32 = 2;
