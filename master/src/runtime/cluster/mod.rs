@@ -208,73 +208,9 @@ impl Cluster {
             caught: Mutex::default(),
         });
         let (tx, rx) = channel();
-        let zerr = |what: &str, e: zenoh::Error| anyhow::anyhow!("cannot declare the {what}: {e}");
-        let t = Mutex::new(tx.clone());
-        let live = session
-            .liveliness()
-            .declare_subscriber(keys::all_workers())
-            .history(true)
-            .callback(move |s| {
-                let _ = t.lock().unwrap().send(Event::Liveliness(s.kind(), s.key_expr().as_str().to_string()));
-            })
-            .wait()
-            .map_err(|e| zerr("worker liveliness subscriber", e))?;
-        let (t, sh) = (Mutex::new(tx.clone()), shared.clone());
-        let results = session
-            .declare_subscriber(keys::results(&run))
-            .callback(move |s| {
-                // Sizes are checked before anything is copied, and the inbox holds a bounded
-                // number of bytes, whatever a client sends.
-                let len = s.payload().len();
-                if len > messages::MAX_RESULT_BYTES {
-                    if let Some(n) = sh.reject(|c| &mut c.rejected_oversized, len) {
-                        warn!(
-                            key = s.key_expr().as_str(),
-                            len,
-                            of_this_kind = n,
-                            "rejected an oversized result message"
-                        );
-                    }
-                    return;
-                }
-                let cost = len.max(INBOX_MIN_COST);
-                let queued = sh.inbox_bytes.fetch_add(cost, std::sync::atomic::Ordering::AcqRel);
-                if queued + cost > INBOX_BYTES {
-                    sh.inbox_bytes.fetch_sub(cost, std::sync::atomic::Ordering::AcqRel);
-                    if let Some(n) = sh.reject(|c| &mut c.dropped_inbox, len) {
-                        warn!(
-                            dropped = n,
-                            "the result inbox is full: dropping results (their tasks time out and go out again)"
-                        );
-                    }
-                    return;
-                }
-                let key = s.key_expr().as_str().to_string();
-                let _ = t.lock().unwrap().send(Event::Result(key, s.payload().to_bytes().into_owned(), cost));
-            })
-            .wait()
-            .map_err(|e| zerr("result subscriber", e))?;
-        let blob_server = {
-            let (shared, run) = (shared.clone(), run.clone());
-            session
-                .declare_queryable(keys::blobs(&run))
-                .callback(move |q| {
-                    let id = q.key_expr().as_str().rsplit('/').next().and_then(|s| s.parse::<BlobId>().ok());
-                    let found = id.and_then(|id| shared.blobs.lock().unwrap().get(&id));
-                    match found {
-                        Some(bytes) => {
-                            shared.counters.lock().unwrap().bytes_out += bytes.len() as u64;
-                            let _ = q.reply(q.key_expr().clone(), bytes.as_ref().clone()).wait();
-                        }
-                        None => {
-                            debug!(key = q.key_expr().as_str(), "no such blob (its tasks are done)");
-                            let _ = q.reply_err(format!("run {run} holds no blob at {}", q.key_expr())).wait();
-                        }
-                    }
-                })
-                .wait()
-                .map_err(|e| zerr("blob queryable", e))?
-        };
+        let live = liveliness_subscriber(&session, &tx)?;
+        let results = result_subscriber(&session, &run, &shared, &tx)?;
+        let blob_server = blob_server(&session, &run, &shared)?;
         let dispatcher = Dispatcher::new(session.clone(), run.clone(), shared.clone(), task_timeout, verify_fraction);
         let dispatcher = std::thread::Builder::new().name("dispatcher".into()).spawn(move || dispatcher.run(rx))?;
         info!(run = %run, "learner session open; waiting for workers");
@@ -432,6 +368,86 @@ impl Cluster {
             return here.evaluate(tasks);
         }
     }
+}
+
+/// An error declaring `what` on the session.
+fn declare_error(what: &str, e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("cannot declare the {what}: {e}")
+}
+
+/// Workers' liveliness tokens (those there already, then each change) as events for the dispatcher.
+fn liveliness_subscriber(session: &Session, tx: &Sender<Event>) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
+    let t = Mutex::new(tx.clone());
+    session
+        .liveliness()
+        .declare_subscriber(keys::all_workers())
+        .history(true)
+        .callback(move |s| {
+            let _ = t.lock().unwrap().send(Event::Liveliness(s.kind(), s.key_expr().as_str().to_string()));
+        })
+        .wait()
+        .map_err(|e| declare_error("worker liveliness subscriber", e))
+}
+
+/// The results of `run` as events for the dispatcher. Sizes are checked before anything is
+/// copied, and the inbox holds a bounded number of bytes, whatever a client sends.
+fn result_subscriber(
+    session: &Session,
+    run: &str,
+    shared: &Arc<Shared>,
+    tx: &Sender<Event>,
+) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
+    let (t, sh) = (Mutex::new(tx.clone()), shared.clone());
+    session
+        .declare_subscriber(keys::results(run))
+        .callback(move |s| {
+            let len = s.payload().len();
+            if len > messages::MAX_RESULT_BYTES {
+                if let Some(n) = sh.reject(|c| &mut c.rejected_oversized, len) {
+                    warn!(key = s.key_expr().as_str(), len, of_this_kind = n, "rejected an oversized result message");
+                }
+                return;
+            }
+            let cost = len.max(INBOX_MIN_COST);
+            let queued = sh.inbox_bytes.fetch_add(cost, std::sync::atomic::Ordering::AcqRel);
+            if queued + cost > INBOX_BYTES {
+                sh.inbox_bytes.fetch_sub(cost, std::sync::atomic::Ordering::AcqRel);
+                if let Some(n) = sh.reject(|c| &mut c.dropped_inbox, len) {
+                    warn!(
+                        dropped = n,
+                        "the result inbox is full: dropping results (their tasks time out and go out again)"
+                    );
+                }
+                return;
+            }
+            let key = s.key_expr().as_str().to_string();
+            let _ = t.lock().unwrap().send(Event::Result(key, s.payload().to_bytes().into_owned(), cost));
+        })
+        .wait()
+        .map_err(|e| declare_error("result subscriber", e))
+}
+
+/// Serves the blobs of `run` that live tasks still read.
+fn blob_server(session: &Session, run: &str, shared: &Arc<Shared>) -> anyhow::Result<zenoh::query::Queryable<()>> {
+    let (shared, run) = (shared.clone(), run.to_string());
+    session
+        .declare_queryable(keys::blobs(&run))
+        .callback(move |q| {
+            let id = q.key_expr().as_str().rsplit('/').next().and_then(|s| s.parse::<BlobId>().ok());
+            let found = id.and_then(|id| shared.blobs.lock().unwrap().get(&id));
+            match found {
+                Some(bytes) => {
+                    shared.counters.lock().unwrap().bytes_out += bytes.len() as u64;
+                    let _ = q.reply(q.key_expr().clone(), bytes.as_ref().clone()).wait();
+                }
+                None => {
+                    debug!(key = q.key_expr().as_str(), "no such blob (its tasks are done)");
+                    let _ = q.reply_err(format!("run {run} holds no blob at {}", q.key_expr())).wait();
+                }
+            }
+        })
+        .wait()
+        .map_err(|e| declare_error("blob queryable", e))
 }
 
 impl Drop for Cluster {
