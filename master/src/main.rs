@@ -2,7 +2,7 @@
 
 use std::process::ExitCode;
 
-use aerl_master::cmd::{Failed, credentials, eval, grid, plot, report, resume, train};
+use aerl_master::cmd::{Failed, credentials, eval, grid, plot, presets, report, resume, train};
 use clap::{Parser, Subcommand};
 
 /// AERL: Adaptive Evolutionary Soft Actor-Critic on MuJoCo.
@@ -44,6 +44,8 @@ enum Command {
     /// Make worker credentials for a cluster: the learner's dictionary (`aerl train --credentials`)
     /// and one file per worker identity (`aerl-worker --credentials`).
     Credentials(credentials::CredentialsArgs),
+    /// The presets, one line each: what each runs (their files: master/src/config/presets/).
+    Presets,
 }
 
 fn main() -> ExitCode {
@@ -57,6 +59,7 @@ fn main() -> ExitCode {
         Command::Grid(args) => grid::run(args),
         Command::Report(args) => report::run(args),
         Command::Credentials(args) => credentials::run(args),
+        Command::Presets => presets::run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -213,3 +213,15 @@ fn the_device_is_chosen_out_loud() {
     assert!(said.contains("learner device: cpu (auto requested; torch's CUDA library"), "{said}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `aerl presets` lists every preset once, in one line each, with what it runs.
+#[test]
+fn aerl_presets_lists_each_preset_with_what_it_runs() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_aerl")).arg("presets").output().unwrap();
+    assert!(out.status.success(), "aerl presets failed: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let names: Vec<&str> = text.lines().filter_map(|l| l.split_whitespace().next()).collect();
+    assert_eq!(names, Config::presets().collect::<Vec<_>>(), "{text}");
+    let aesac = text.lines().find(|l| l.starts_with("aesac ")).unwrap();
+    assert!(aesac.contains("adaptive module") && aesac.contains("policy direction"), "{aesac}");
+}

@@ -5,6 +5,7 @@ pub mod credentials;
 pub mod eval;
 pub mod grid;
 pub mod plot;
+pub mod presets;
 pub mod report;
 pub mod resume;
 pub mod train;

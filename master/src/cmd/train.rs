@@ -11,7 +11,7 @@ use crate::trainer::Trainer;
 #[derive(clap::Args)]
 pub struct TrainArgs {
     /// Algorithm preset: aesac, aesac-l1, esac, esac-adaptive, esac-l1, esac-l2, sac, es, and the
-    /// replay-matched controls sac-more-data, sac-perturbed.
+    /// replay-matched controls sac-more-data, sac-perturbed (`aerl presets` says what each runs).
     #[arg(long)]
     pub preset: Option<String>,
     /// Environment: HalfCheetah-v5, Hopper-v5, Walker2d-v5, Swimmer-v5, InvertedPendulum-v5, Ant-v5.

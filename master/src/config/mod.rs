@@ -1,6 +1,7 @@
 //! Every hyperparameter of a run, in one TOML-serialisable struct named as in the paper
 //! (Table 1 defaults), with CLI overrides (`--set key=value`); the modes and the keys each reads
-//! (`mode.rs`), the presets (`presets.rs`: the paper's comparisons and ablations), and validation
+//! (`mode.rs`), the presets (`presets.rs`, data in `presets/*.toml`: the paper's comparisons and
+//! ablations), and validation
 //! before anything starts (`validate.rs`).
 
 use std::path::Path;
@@ -13,7 +14,6 @@ mod tests;
 mod validate;
 
 pub use self::mode::Mode;
-pub use self::presets::PRESETS;
 
 use aerl_worker::EnvId;
 use anyhow::{Context, bail};
@@ -194,9 +194,19 @@ pub struct Config {
 }
 
 impl Config {
-    /// The configuration of preset `name` (see `config/presets.rs`).
+    /// The configuration of preset `name` (its file under `config/presets/`).
     pub fn preset(name: &str) -> anyhow::Result<Config> {
         presets::preset(name)
+    }
+
+    /// The presets' names.
+    pub fn presets() -> impl Iterator<Item = &'static str> {
+        presets::names()
+    }
+
+    /// What preset `name` runs, in one line.
+    pub fn describe_preset(name: &str) -> Option<&'static str> {
+        presets::describe(name)
     }
 
     /// Whether SAC runs at all (every mode but `population`).
@@ -261,7 +271,7 @@ impl Config {
         self.set_value(key, value)
     }
 
-    fn set_value(&mut self, key: &str, value: toml::Value) -> anyhow::Result<()> {
+    pub(super) fn set_value(&mut self, key: &str, value: toml::Value) -> anyhow::Result<()> {
         let mut table = toml::Table::try_from(&*self)?;
         if !table.contains_key(key) {
             let known: Vec<&String> = table.keys().collect();

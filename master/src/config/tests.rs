@@ -6,7 +6,7 @@ use super::*;
 /// preset's own values, and a key its mode reads, pass.
 #[test]
 fn a_key_the_mode_does_not_read_is_refused() {
-    for p in PRESETS {
+    for p in Config::presets() {
         Config::preset(p).unwrap().refuse_unused().unwrap_or_else(|e| panic!("{p}: {e}"));
     }
     for (preset, set, key) in [
@@ -45,7 +45,7 @@ fn a_key_the_mode_does_not_read_is_refused() {
 
 #[test]
 fn every_preset_is_valid_and_round_trips() {
-    for p in PRESETS {
+    for p in Config::presets() {
         let c = Config::preset(p).unwrap();
         c.validate().unwrap_or_else(|e| panic!("{p}: {e}"));
         let back: Config = toml::from_str(&c.to_toml()).unwrap();
@@ -105,4 +105,19 @@ fn overrides_and_files() {
     std::fs::write(&path, "preset = \"sac\"\nsede = 7\n").unwrap();
     assert!(format!("{:#}", Config::from_file(&path).unwrap_err()).contains("unknown key \"sede\""));
     std::fs::remove_file(&path).unwrap();
+}
+
+/// Every preset file says in its first line what it runs, and a preset named in no file, or a
+/// file whose keys are not the config's, is refused by name.
+#[test]
+fn every_preset_file_describes_itself_and_unknown_ones_are_refused() {
+    for p in Config::presets() {
+        let line = Config::describe_preset(p).unwrap_or_else(|| panic!("{p}: no description line"));
+        assert!(line.len() > 20 && !line.contains('\n'), "{p}: {line:?}");
+    }
+    let e = Config::preset("aesac-l3").unwrap_err().to_string();
+    assert!(e.contains("unknown preset \"aesac-l3\"") && e.contains("esac-adaptive"), "{e}");
+    let mut cfg = Config::preset("esac").unwrap();
+    let e = cfg.set_value("lamda_start", toml::Value::Float(0.1)).unwrap_err().to_string();
+    assert!(e.contains("unknown key \"lamda_start\""), "{e}");
 }
