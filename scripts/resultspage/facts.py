@@ -44,7 +44,7 @@ def not_run(cells, only=None):
         for task in tasks:
             gone = missing(cells, alias, task, seeds)
             if gone:
-                lines.append(f"- `{alias}` on {task}, seeds {fmt.seed_list(gone)}: "
+                lines.append(f"- `{alias}` on {task}, {fmt.seeds_phrase(gone)}: "
                              f"`{command.format(task=task, seeds=','.join(map(str, gone)))}`")
     return "\n".join(lines) if lines else "- nothing: every planned cell is committed."
 
@@ -86,7 +86,7 @@ def decay(cells, task):
     on = f"seed {c.stat('seeds')}" if len(c.seeds) == 1 else f"seeds {c.stat('seeds')}"
     text = f"ESAC with the decay alone minus ESAC is {c.stat('per_seed_diff')} on {on} ({c.stat('read')})"
     if gone:
-        text += f"; seeds {fmt.seed_list(gone)} are not run yet ({run})"
+        text += f"; {fmt.seeds_phrase(gone)} {'is' if len(gone) == 1 else 'are'} not run yet ({run})"
     return text
 
 
@@ -100,7 +100,7 @@ def curve_seeds(cells):
             names = cell_names(cells, alias, task)
             left = [s for s, n in names.items() if not actor_curve(cells.get(n))]
             if left:
-                parts.append(f"`{alias}` on {task} seeds {fmt.seed_list(left)}")
+                parts.append(f"`{alias}` on {task} {fmt.seeds_phrase(left)}")
     if not parts:
         return "every seed is drawn"
     return "left out, as they predate the actor's evaluations along the run: " + "; ".join(parts)
@@ -142,7 +142,7 @@ def walker_ours(cells):
     if not c.seeds:
         return f"our update inside SB3's step loop is not run yet on Walker2d-v5 ({run})"
     text = f"our update inside SB3's step loop minus SB3's own update there is {c.stat('read')} over seeds {c.stat('seeds')}"
-    return text + (f" (seeds {fmt.seed_list(gone)} not run yet: {run})" if gone else "")
+    return text + (f" ({fmt.seeds_phrase(gone)} not run yet: {run})" if gone else "")
 
 
 @fact("cells")

@@ -68,6 +68,11 @@ def seed_list(seeds):
     return and_list([str(s) for s in seeds])
 
 
+def seeds_phrase(seeds):
+    """"seed 0" or "seeds 0-2": the word agrees with the count."""
+    return ("seed " if len(list(seeds)) == 1 else "seeds ") + seed_list(seeds)
+
+
 def and_list(items):
     items = list(items)
     if len(items) <= 1:
