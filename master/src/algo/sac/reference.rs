@@ -17,7 +17,12 @@
 //!   second update, TD3's delay);
 //! - one learning rate for actor, critics and temperature (CleanRL: 3e-4 and `q_lr` 1e-3);
 //! - the squash correction is the exact `log(1 - tanh(u)^2)` by default, SB3's and CleanRL's
-//!   `log(1 - a^2 + 1e-6)` with `squash_epsilon = 1e-6`.
+//!   `log(1 - a^2 + 1e-6)` with `squash_epsilon = 1e-6`;
+//! - actions live in `[-1, 1]` and `log pi` has no `log(action_scale)` term (SB3's choice; CleanRL
+//!   scales `tanh` to the action bounds inside the actor and charges `log(action_scale)`, which
+//!   shifts the entropy target on tasks whose bounds are not 1, InvertedPendulum-v5's among them);
+//! - the actor's loss reuses the noise `eps` drawn at the start of the update, before the critic
+//!   step (SB3 samples `actions_pi` before the critic update too; CleanRL draws afresh).
 //!
 //! Parameters are the networks' views (autograd leaves): the actor in proto's order
 //! (`nn.Linear`: `y = x W^T + b`), each critic `[w1, b1, w2, b2, w3, b3]` with `y = x W + b`.
