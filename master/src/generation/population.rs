@@ -36,6 +36,8 @@ struct Settings {
     amt_clip: f64,
     /// Whether its episodes return their transitions (for a replay that keeps them).
     record: bool,
+    /// The run's generations: the last composes none ahead.
+    generations: u64,
 }
 
 /// The population component.
@@ -55,6 +57,8 @@ pub struct Population {
     pub(crate) noise_rng: NoiseRng,
     pub(crate) env_rng: NoiseRng,
     pub(crate) cx_rng: NoiseRng,
+    /// The next generation, composed and partly submitted while the last one finished.
+    pub(crate) pending: Option<Composed>,
 }
 
 impl Population {
@@ -75,6 +79,7 @@ impl Population {
             amt_every: cfg.amt_every,
             amt_clip: cfg.amt_clip,
             record,
+            generations: cfg.generations,
         };
         Population {
             layout,
@@ -86,7 +91,39 @@ impl Population {
             noise_rng: NoiseRng::new(seeds[0]),
             env_rng: NoiseRng::new(seeds[1]),
             cx_rng: NoiseRng::new(seeds[2]),
+            pending: None,
             settings,
+        }
+    }
+
+    /// The generation to run now: the one composed ahead, or one composed now.
+    pub fn next(&mut self, ev: &mut dyn Evaluator, variant: &dyn Variant) -> anyhow::Result<Composed> {
+        match self.pending.take() {
+            Some(composed) => Ok(composed),
+            None => self.compose(ev, variant),
+        }
+    }
+
+    /// Composes the generation after `generation` ahead (its ES and crossover individuals go
+    /// out at once), unless `generation` is the run's last.
+    pub fn compose_ahead(
+        &mut self,
+        ev: &mut dyn Evaluator,
+        variant: &dyn Variant,
+        generation: u64,
+    ) -> anyhow::Result<()> {
+        if generation + 1 < self.settings.generations {
+            self.pending = Some(self.compose(ev, variant)?);
+        }
+        Ok(())
+    }
+
+    /// The random streams as a checkpoint stores them: as they were before the generation
+    /// composed ahead, so that resuming composes it again, the same.
+    pub fn streams_before(&self) -> [NoiseRng; 3] {
+        match &self.pending {
+            Some(composed) => composed.streams_before.clone(),
+            None => [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()],
         }
     }
 
@@ -100,7 +137,7 @@ impl Population {
     /// finite difference around its base. Crossover group `j` is `crossover(elite_j, ES mean)`
     /// (or the next elite, with `crossover_partner = "elite"`) with the mask of one seed from the
     /// crossover stream; its task names it by that recipe.
-    pub fn compose(&mut self, ev: &mut dyn Evaluator, variant: &dyn Variant) -> anyhow::Result<Composed> {
+    fn compose(&mut self, ev: &mut dyn Evaluator, variant: &dyn Variant) -> anyhow::Result<Composed> {
         let streams_before = [self.noise_rng.clone(), self.env_rng.clone(), self.cx_rng.clone()];
         let s = &self.settings;
         let comp = Composition::new(s.n_all, self.n_rl, s.crossover_fraction)?;

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use super::evaluations::{Evaluation, evaluated};
-use super::population::{Composed, Population};
+use super::population::Population;
 use super::population_sac::ranked_outcome;
 use super::variants::{Aesac, Started};
 use super::{Outcome, StepCounts};
@@ -16,15 +16,12 @@ use crate::runtime::evaluator::{Base, Evaluator};
 pub struct PopulationAlone {
     pub population: Population,
     mean_eval: Evaluation,
-    generations: u64,
-    /// The next generation, composed and submitted at the end of the last.
-    pub(crate) pending: Option<Composed>,
 }
 
 impl PopulationAlone {
     /// The population of `cfg`.
     pub fn new(cfg: &Config, population: Population) -> Self {
-        PopulationAlone { population, mean_eval: Evaluation::of_mean(cfg), generations: cfg.generations, pending: None }
+        PopulationAlone { population, mean_eval: Evaluation::of_mean(cfg) }
     }
 
     /// Generation `g`.
@@ -35,10 +32,7 @@ impl PopulationAlone {
         steps: &mut StepCounts,
         snapshot: bool,
     ) -> anyhow::Result<Outcome> {
-        let mut cohort = match self.pending.take() {
-            Some(composed) => composed,
-            None => self.population.compose(ev, &Aesac)?,
-        };
+        let mut cohort = self.population.next(ev, &Aesac)?;
         let mean = Base::from(self.population.mean.as_slice());
         // No RL individuals (`N_RL` = 0): an empty batch, as every generation submits one.
         let rl = cohort.submit_rl(ev, &mean)?;
@@ -53,9 +47,7 @@ impl PopulationAlone {
         let cohort = cohort.ranked(rollouts.iter().map(|r| r.fitness).collect(), noise);
         let best = cohort.exact(cohort.best());
         self.population.update(&cohort, &started.moved, true, 0, g);
-        if g + 1 < self.generations {
-            self.pending = Some(self.population.compose(ev, &Aesac)?);
-        }
+        self.population.compose_ahead(ev, &Aesac, g)?;
         let learner_s = results_in.elapsed().as_secs_f64();
         let outcome = Outcome { n_rl, learner_s, mean_return, ..Outcome::default() };
         Ok(ranked_outcome(&cohort, best, started, snapshot, outcome))

@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use super::evaluations::{Evaluation, evaluated};
 use super::phase_control::PhaseControl;
-use super::population::{Composed, Evaluated, Population};
+use super::population::{Evaluated, Population};
 use super::sac_learner::{PhaseStats, SacLearner};
 use super::variants::{Started, Variant};
 use super::{Outcome, StepCounts};
@@ -30,10 +30,6 @@ pub struct PopulationSac {
     pub variant: Box<dyn Variant>,
     mean_eval: Evaluation,
     actor_eval: Evaluation,
-    /// The run's generations: the last composes none ahead.
-    generations: u64,
-    /// The next generation, composed and partly submitted while SAC trained.
-    pub(crate) pending: Option<Composed>,
 }
 
 impl PopulationSac {
@@ -46,8 +42,6 @@ impl PopulationSac {
             variant,
             mean_eval: Evaluation::of_mean(cfg),
             actor_eval: Evaluation::of_actor(cfg),
-            generations: cfg.generations,
-            pending: None,
         }
     }
 
@@ -62,10 +56,7 @@ impl PopulationSac {
         // 1. The population, composed ahead (its crossover and ES individuals already running);
         //    its RL individuals are the actor as the last phase left it, and the variant's
         //    held-back individuals start now.
-        let mut cohort = match self.pending.take() {
-            Some(composed) => composed,
-            None => self.population.compose(ev, &*self.variant)?,
-        };
+        let mut cohort = self.population.next(ev, &*self.variant)?;
         let actor = self.sac.actor();
         let rl = cohort.submit_rl(ev, &actor)?;
         let started = self.variant.start(&self.sac, g, &cohort.held, &mut cohort.tasks);
@@ -91,9 +82,7 @@ impl PopulationSac {
         // 5. The SAC phase last: its exploration episodes go out first, then the next
         //    generation's crossover and ES individuals, which the workers run while SAC trains.
         let explore = if decision.phase { Some(self.sac.explore(ev)?) } else { None };
-        if g + 1 < self.generations {
-            self.pending = Some(self.population.compose(ev, &*self.variant)?);
-        }
+        self.population.compose_ahead(ev, &*self.variant, g)?;
         let learner_s = results_in.elapsed().as_secs_f64();
         let stats = match explore {
             Some(b) => self.sac.train(ev, b, decision.generations_owed, Some(&phi_best), steps)?,

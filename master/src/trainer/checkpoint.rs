@@ -105,19 +105,15 @@ impl<E: Evaluator> Trainer<E> {
         if let Some(sac) = self.algorithm.sac() {
             state.explore_rng = sac.explore_rng.clone();
         }
-        let (population, pending) = match &self.algorithm {
-            Algorithm::PopulationSac(a) => (&a.population, a.pending.as_ref()),
-            Algorithm::Population(a) => (&a.population, a.pending.as_ref()),
+        let p = match &self.algorithm {
+            Algorithm::PopulationSac(a) => &a.population,
+            Algorithm::Population(a) => &a.population,
             Algorithm::Sac(a) => {
                 state.env_rng = a.env_rng.clone();
                 return state;
             }
         };
-        let p = population;
-        [state.noise_rng, state.env_rng, state.cx_rng] = match pending {
-            Some(composed) => composed.streams_before.clone(),
-            None => [p.noise_rng.clone(), p.env_rng.clone(), p.cx_rng.clone()],
-        };
+        [state.noise_rng, state.env_rng, state.cx_rng] = p.streams_before();
         state.mean = p.mean.clone();
         state.es_adam = p.es_adam.clone();
         state.elites = p.elites.iter().map(|e| e.values.to_vec()).collect();
@@ -145,13 +141,9 @@ impl<E: Evaluator> Trainer<E> {
         let population = match &mut self.algorithm {
             Algorithm::PopulationSac(a) => {
                 a.control.set_rl_flag(s.rl_flag);
-                a.pending = None;
                 &mut a.population
             }
-            Algorithm::Population(a) => {
-                a.pending = None;
-                &mut a.population
-            }
+            Algorithm::Population(a) => &mut a.population,
             Algorithm::Sac(a) => {
                 a.env_rng = s.env_rng;
                 return Ok(());
@@ -169,6 +161,7 @@ impl<E: Evaluator> Trainer<E> {
         population.noise_rng = s.noise_rng;
         population.env_rng = s.env_rng;
         population.cx_rng = s.cx_rng;
+        population.pending = None;
         Ok(())
     }
 

@@ -151,7 +151,7 @@ impl<E: Evaluator> Trainer<E> {
             self.best = Some((f, champion.clone()));
         }
         self.last_best = champion.clone();
-        let row = Row { lambda, wall_time_s: self.started.elapsed().as_secs_f64(), ..self.row(outcome) };
+        let row = Row { wall_time_s: self.started.elapsed().as_secs_f64(), ..self.row(outcome, lambda) };
         if let (Some(m), Some(dir)) = (self.metrics.as_mut(), &self.run_dir) {
             m.write(&row).map_err(|e| crate::outputs::metrics::explain_io(e, dir))?;
         }
@@ -164,8 +164,9 @@ impl<E: Evaluator> Trainer<E> {
         self.algorithm.population().map_or(self.cfg.lambda_start, |p| p.lambda)
     }
 
-    /// The metrics row of a generation's outcome (its clock left for the caller).
-    fn row(&self, o: Outcome) -> Row {
+    /// The metrics row of a generation's outcome, run at mutation rate `lambda` (its clock left
+    /// for the caller).
+    fn row(&self, o: Outcome, lambda: f64) -> Row {
         let sac = self.algorithm.sac();
         let [replay_exploration, replay_rl, replay_es, replay_cx] = sac.map_or([0.0; 4], |s| s.replay.shares());
         let best = o.fitness.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
@@ -195,7 +196,7 @@ impl<E: Evaluator> Trainer<E> {
             n_rl: o.n_rl,
             rl_flag: self.algorithm.rl_flag(),
             sac_phase: o.sac_phase,
-            lambda: self.lambda(),
+            lambda,
             alpha: sac.map_or(0.0, |s| s.sac.alpha()),
             phase_updates: s.updates,
             critic_loss: s.mean(s.critic),
